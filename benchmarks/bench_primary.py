@@ -14,12 +14,22 @@ with AD on the 16 hardware threads of an i9-9900K (8 cores).
 
 Every case runs in its own subprocess so that ``OMP_NUM_THREADS`` takes effect and peak
 memory (``ru_maxrss``) is the case's own; a case that crashes, runs out of its memory cap
-or times out is recorded as such and the others go on. Results are merged into the JSON
-(a case measured again replaces the old one), so a long study can be split over several
-invocations; ratios are only formed between cases of the same invocation.
+or times out is recorded as such (with the stages it finished) and the others go on.
+Results are merged into the JSON (a case measured again replaces the old one), so a long
+study can be split over several invocations; ratios are only formed between cases of the
+same invocation and the same build of the extension.
+
+On a shared machine another process holding a core makes OpenMP threads wait for each
+other (2 threads can then be slower than 1), so each case waits for idle cores, records
+how many cores others used while it ran (``others``) and is measured again when that
+exceeds ``--contention-cores``.
+
+The default hairball is the paper's size (2.88M triangles); on a 2-core machine a full
+grid at that size takes hours and more memory than a 16 GiB cap, so use smaller sizes
+(several give a fitted exponent and an extrapolation to 2.88M) or ``--stages engine``.
 
     python benchmarks/bench_primary.py --quick
-    python benchmarks/bench_primary.py --meshes hairball --hairball-triangles 300000 --tiles 1 4 16
+    python benchmarks/bench_primary.py --meshes hairball --hairball-triangles 100000 300000 --tiles 1 4 8
 """
 
 from __future__ import annotations
@@ -399,6 +409,8 @@ def _run_one(case, args, tmp: Path, png: Path | None) -> dict:
         rec.update(done, status=f"failed in {stage} ({why})", stderr_tail=r.stderr[-2000:])
         return rec
     rec.update(status="ok", **done)
+    if png is not None and "forward" in done and png.exists():
+        rec["png"] = png.name  # which case the saved image shows
     return rec
 
 
@@ -472,29 +484,38 @@ def summarise(cases) -> dict:
         cs = sorted(cs, key=lambda c: c["triangles"])
         if len(cs) < 2 or cs[0]["triangles"] == cs[-1]["triangles"]:
             continue
-        (n0, t0), (n1, t1) = (cs[0]["triangles"], _stage_time(cs[0], "forward")), (cs[-1]["triangles"], _stage_time(cs[-1], "forward"))
-        exponent = math.log(t1 / t0) / math.log(n1 / n0)
+        # Least-squares slope of log time against log N, extrapolated from the largest mesh.
+        xs = [math.log(c["triangles"]) for c in cs]
+        ys = [math.log(_stage_time(c, "forward")) for c in cs]
+        mx, my = sum(xs) / len(xs), sum(ys) / len(ys)
+        exponent = sum((x - mx) * (y - my) for x, y in zip(xs, ys)) / sum((x - mx) ** 2 for x in xs)
+        n1, t1 = cs[-1]["triangles"], _stage_time(cs[-1], "forward")
         t_paper = t1 * (PAPER["triangles"] / n1) ** exponent
-        fits.append({"size": size, "tile": tile, "threads": threads, "from_triangles": [n0, n1], "exponent": exponent,
+        fits.append({"size": size, "tile": tile, "threads": threads, "triangles": [c["triangles"] for c in cs],
+                     "forward_s": [_stage_time(c, "forward") for c in cs], "exponent": exponent,
                      "forward_s_at_paper_triangles": t_paper,
                      "speedup_per_thread": PAPER["forward_s"] * PAPER["threads"] / (t_paper * threads)})
 
-    # Recommended tile: least fwd+bwd (else forward) time summed over meshes, each mesh's times
-    # relative to its best, at the largest thread count and the main image size.
+    # Recommended tile: least fwd+bwd time (forward where no backward was measured), each
+    # mesh's times relative to its own best, averaged over the meshes measured at every tile
+    # of the fullest grid, at the largest thread count and the main image size.
     rec = None
     main = [c for c in ok if c["size"] == max((c["size"] for c in ok), default=0)]
     if main:
         tmax = max(c["threads"] for c in main)
-        stage = "backward" if all(_stage_time(c, "backward") for c in main if c["threads"] == tmax) else "forward"
-        per_mesh = {}
-        for c in main:
-            if c["threads"] == tmax and _stage_time(c, stage):
-                per_mesh.setdefault((c["mesh"], c["triangles_target"]), {})[c["tile"]] = _stage_time(c, stage)
-        common = set.intersection(*(set(d) for d in per_mesh.values())) if per_mesh else set()
-        if common:
-            score = {t: sum(d[t] / min(d.values()) for d in per_mesh.values()) / len(per_mesh) for t in common}
+        for stage in ("backward", "forward"):
+            per_mesh = {}
+            for c in main:
+                if c["threads"] == tmax and _stage_time(c, stage):
+                    per_mesh.setdefault(f"{c['mesh']} {c['triangles_target']}", {})[c["tile"]] = _stage_time(c, stage)
+            if not per_mesh:
+                continue
+            grid = max((set(d) for d in per_mesh.values()), key=len)
+            used = {m: d for m, d in per_mesh.items() if grid <= set(d)}
+            score = {t: sum(d[t] / min(d[u] for u in grid) for d in used.values()) / len(used) for t in grid}
             best = min(score, key=score.get)
-            rec = {"tile": best, "stage": stage, "threads": tmax, "mean_time_over_best": score}
+            rec = {"tile": best, "stage": stage, "threads": tmax, "meshes": sorted(used), "mean_time_over_best": score}
+            break
     return {"thread_scaling": scaling, "per_pixel_vs_tiled": per_pixel, "paper_comparison": paper,
             "hairball_size_fit": fits, "recommended_tile": rec}
 
@@ -518,7 +539,7 @@ def print_report(cases, summary) -> None:
         warn = (fwd.get("provenance_warnings", 0) + bwd.get("provenance_warnings", 0)) if (fwd or bwd) else None
         print(f"{c['mesh']:>8} {c['triangles']:>9,} {c['size']:>4} {c['tile']:>4} {c['threads']:>3} {status[:7]:>7} "
               f"{eng.get('polygons', 0):>11,} {c['project_s']:>6.2f} {_fmt(eng.get('time_s')):>7} {_fmt(fwd.get('time_s')):>8} "
-              f"{_fmt(bwd.get('time_s')):>8} {split:>14} {_fmt(util):>8} {_fmt(rate, '.3f'):>10} {c['peak_rss_mb'] / 1024:>6.1f} {_fmt(warn, 'd'):>5} {_fmt(c.get('others_cores_during'), '.1f'):>6}")
+              f"{_fmt(bwd.get('time_s')):>8} {split:>14} {_fmt(util):>8} {_fmt(rate, '.3f'):>10} {max(c['rss_mb'].values()) / 1024:>6.1f} {_fmt(warn, 'd'):>5} {_fmt(c.get('others_cores_during'), '.1f'):>6}")
     for c in cases:
         if c.get("status") != "ok":
             last = (c.get("stderr_tail") or "").strip().splitlines()[-1:] or [""]
@@ -545,13 +566,13 @@ def print_report(cases, summary) -> None:
                   f"{_fmt(r.get('backward_speedup_per_thread'))}x per thread ({_fmt(r.get('backward_speedup_per_thread_cpu'))}x from CPU time)")
     for f in summary["hairball_size_fit"]:
         print(f"  fit {f['size']}^2 tile {f['tile']} x{f['threads']}: forward time ~ N^{f['exponent']:.2f} from "
-              f"{f['from_triangles'][0]:,}..{f['from_triangles'][1]:,}; extrapolated {f['forward_s_at_paper_triangles']:.0f} s at "
+              f"{f['triangles'][0]:,}..{f['triangles'][-1]:,} ({len(f['triangles'])} sizes); extrapolated {f['forward_s_at_paper_triangles']:.0f} s at "
               f"{PAPER['triangles']:,} = {f['speedup_per_thread']:.2f}x the paper per thread")
     rec = summary["recommended_tile"]
     if rec:
         scores = ", ".join(f"{t}: {s:.2f}" for t, s in sorted(rec["mean_time_over_best"].items()))
-        print(f"\nrecommended tile: {rec['tile']} ({rec['stage']} time relative to each mesh's best, mean over meshes, "
-              f"{rec['threads']} threads: {scores})")
+        print(f"\nrecommended tile: {rec['tile']} ({rec['stage']} time relative to each mesh's best, mean over "
+              f"{', '.join(rec['meshes'])}, {rec['threads']} threads: {scores})")
 
 
 def main(argv=None) -> int:
@@ -624,11 +645,12 @@ def main(argv=None) -> int:
         "cases": cases,
         "summary": summary,
     }
-    print_report(cases, summary)
+    # Written before the report is printed: the measurements are the expensive part.
     args.out.parent.mkdir(parents=True, exist_ok=True)
     tmp_out = args.out.with_suffix(".json.tmp")
     tmp_out.write_text(json.dumps(out, indent=2) + "\n")
     tmp_out.replace(args.out)
+    print_report(cases, summary)
     print(f"\nwrote {args.out}" + "".join(f" and {p}" for p in png_for.values() if p.exists()))
     return 0
 
