@@ -1,0 +1,358 @@
+// Shadow beams (paper §5.2): beam set-up and per-beam vectorization; see shadow_beams.h.
+#include "shadow_beams.h"
+
+#include <algorithm>
+#include <cmath>
+#include <limits>
+#include <stdexcept>
+#include <string>
+
+#include "provenance.h"
+#include "vectorizer.h"
+
+#ifdef TORCHVEC_WITH_OPENMP
+#include <omp.h>
+#endif
+
+namespace tv {
+
+namespace {
+
+// A face whose plane passes within this fraction of (distance + face size) of the point
+// is seen edge-on: it covers no solid angle, and rounding decides which side it is on.
+constexpr double kEdgeOnRelative = 1e-9;
+// Projected pieces whose doubled area is below this fraction of their squared size are
+// segments (as in torchvec/projection.py): dropped.
+constexpr double kDegenerateRelArea = 1e-15;
+// Relative enlargement of the window around the light's projection.
+constexpr double kWindowMargin = 1e-6;
+
+inline double dot3(const double* a, const double* b) { return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]; }
+inline void sub3(const double* a, const double* b, double* out) {
+  out[0] = a[0] - b[0], out[1] = a[1] - b[1], out[2] = a[2] - b[2];
+}
+inline void cross3(const double* a, const double* b, double* out) {
+  out[0] = a[1] * b[2] - a[2] * b[1];
+  out[1] = a[2] * b[0] - a[0] * b[2];
+  out[2] = a[0] * b[1] - a[1] * b[0];
+}
+inline double norm3(const double* a) { return std::sqrt(dot3(a, a)); }
+
+// +1: the point is in front of the face (its normal (v1 - v0) x (v2 - v0) points to it),
+// -1: behind, 0: edge-on or degenerate face.
+int face_side(const double* v, const double* p) {
+  double e1[3], e2[3], n[3], d[3];
+  sub3(v + 3, v, e1);
+  sub3(v + 6, v, e2);
+  cross3(e1, e2, n);
+  sub3(p, v, d);
+  const double len = norm3(n);
+  if (!(len > 0.0)) return 0;
+  const double dist = dot3(n, d) / len;
+  const double scale = norm3(d) + norm3(e1) + norm3(e2);
+  if (std::fabs(dist) <= kEdgeOnRelative * scale) return 0;
+  return dist > 0.0 ? 1 : -1;
+}
+
+std::vector<std::vector<std::int64_t>> faces_by_light(const ShadowInputs& in) {
+  std::int64_t lights = 0;
+  for (std::int64_t f = 0; f < in.num_faces; ++f) lights = std::max(lights, in.emitter[f] + 1);
+  std::vector<std::vector<std::int64_t>> by(lights);
+  for (std::int64_t f = 0; f < in.num_faces; ++f)
+    if (in.emitter[f] >= 0) by[in.emitter[f]].push_back(f);
+  return by;
+}
+
+// u, v with u x v = -a (see the header: CCW in the image = CCW as seen from the point).
+void image_basis(const double* a, double* u, double* v) {
+  const double ax = std::fabs(a[0]), ay = std::fabs(a[1]), az = std::fabs(a[2]);
+  double e[3] = {0.0, 0.0, 0.0};
+  e[(ax <= ay && ax <= az) ? 0 : (ay <= az ? 1 : 2)] = 1.0;
+  cross3(a, e, u);
+  const double l = norm3(u);
+  for (int k = 0; k < 3; ++k) u[k] /= l;
+  cross3(u, a, v);
+}
+
+struct PointBeams {
+  ShadowBeams beams;
+  std::string error;
+};
+
+void setup_point(const ShadowInputs& in, const std::vector<std::vector<std::int64_t>>& by_light, std::int64_t s,
+                 double cos_max, PointBeams& res) {
+  const double* p = in.points + 3 * s;
+  const double* n = in.normals + 3 * s;
+  std::vector<double> dirs;
+  for (std::size_t l = 0; l < by_light.size(); ++l) {
+    dirs.clear();
+    for (const std::int64_t f : by_light[l]) {
+      const double* v = in.triangles + 9 * f;
+      if (face_side(v, p) <= 0) continue;
+      for (int k = 0; k < 3; ++k) {
+        double d[3];
+        sub3(v + 3 * k, p, d);
+        dirs.insert(dirs.end(), d, d + 3);
+      }
+    }
+    const std::size_t m = dirs.size() / 3;
+    if (m == 0) continue;  // behind every face of the light
+    bool above = false;
+    for (std::size_t k = 0; k < m; ++k) above |= dot3(n, &dirs[3 * k]) > 0.0;
+    if (!above) continue;  // the light is entirely below the horizon
+    double a[3] = {0.0, 0.0, 0.0};
+    for (std::size_t k = 0; k < m; ++k) {
+      const double l2 = norm3(&dirs[3 * k]);
+      for (int c = 0; c < 3; ++c) a[c] += dirs[3 * k + c] / l2;
+    }
+    const double al = norm3(a);
+    bool ok = al > 1e-9 * double(m);
+    if (ok) {
+      for (int c = 0; c < 3; ++c) a[c] /= al;
+      for (std::size_t k = 0; k < m && ok; ++k) ok = dot3(a, &dirs[3 * k]) >= cos_max * norm3(&dirs[3 * k]);
+    }
+    if (!ok) {
+      res.error = "light " + std::to_string(l) + " subtends more than the beam limit around its axis as seen from point " +
+                  std::to_string(s) + " (too close to the light: split the light into smaller faces or move the point)";
+      return;
+    }
+    double u[3], v[3];
+    image_basis(a, u, v);
+    double x0 = std::numeric_limits<double>::infinity(), x1 = -x0, y0 = x0, y1 = -x0, z0 = x0, z1 = 0.0;
+    for (std::size_t k = 0; k < m; ++k) {
+      const double* d = &dirs[3 * k];
+      const double z = dot3(a, d);
+      const double x = dot3(u, d) / z, y = dot3(v, d) / z;
+      x0 = std::min(x0, x), x1 = std::max(x1, x), y0 = std::min(y0, y), y1 = std::max(y1, y);
+      z0 = std::min(z0, z), z1 = std::max(z1, z);
+    }
+    double hx = 0.5 * (x1 - x0), hy = 0.5 * (y1 - y0);
+    const double margin = kWindowMargin * std::max(hx, hy);
+    if (!(margin > 0.0)) continue;  // the light's projection is a point: nothing to see
+    hx += margin, hy += margin;
+    const double cx = 0.5 * (x0 + x1), cy = 0.5 * (y0 + y1);
+    ShadowBeams& b = res.beams;
+    b.point.push_back(s);
+    b.light.push_back(std::int64_t(l));
+    b.frame.insert(b.frame.end(), u, u + 3);
+    b.frame.insert(b.frame.end(), v, v + 3);
+    b.frame.insert(b.frame.end(), a, a + 3);
+    const double win[4] = {cx, cy, hx, hy};
+    b.window.insert(b.window.end(), win, win + 4);
+    b.near.push_back(kNearFraction * z0);
+    b.far.push_back(z1 * (1.0 + 1e-6));
+    const double cu[4] = {-1.0, 1.0, 1.0, -1.0}, cv[4] = {-1.0, -1.0, 1.0, 1.0};
+    for (int w = 0; w < 4; ++w) {
+      const double X = cx + cu[w] * hx, Y = cy + cv[w] * hy;
+      for (int c = 0; c < 3; ++c) b.corners.push_back(p[c] + a[c] + X * u[c] + Y * v[c]);
+    }
+  }
+}
+
+template <class T>
+void append(std::vector<T>& dst, const std::vector<T>& src) {
+  dst.insert(dst.end(), src.begin(), src.end());
+}
+
+// What one beam hands to the concatenation (piece ids local to the beam).
+struct BeamResult {
+  std::vector<double> directions;
+  std::vector<std::int64_t> counts, face, prov, pieces;
+};
+
+struct Piece {
+  std::int64_t face;
+  std::int64_t a[3], b[3];  // vertex j: corner a[j] if a[j] == b[j], else near crossing on edge a[j] -> b[j]
+};
+
+// One beam: candidates -> pieces -> engine -> light polygons.
+void run_beam(const ShadowInputs& in, const ShadowBeams& beams, std::int64_t bi, const std::int64_t* hits,
+              std::int64_t num_hits, Vectorizer& engine, BeamResult& res) {
+  thread_local std::vector<double> tri;
+  thread_local std::vector<std::int64_t> labels;
+  thread_local std::vector<Piece> pieces;
+  thread_local std::vector<std::int32_t> out_id;
+  tri.clear(), labels.clear(), pieces.clear();
+  const std::int64_t s = beams.point[bi], l = beams.light[bi];
+  const double* p = in.points + 3 * s;
+  const double* u = &beams.frame[9 * bi];
+  const double* v = u + 3;
+  const double* a = u + 6;
+  const double cx = beams.window[4 * bi], cy = beams.window[4 * bi + 1];
+  const double hx = beams.window[4 * bi + 2], hy = beams.window[4 * bi + 3];
+  const double near = beams.near[bi];
+  const std::int64_t own = in.own_face[s];
+
+  auto add_piece = [&](const Piece& pc, const double (*d)[3], std::int64_t label) {
+    double xyz[3][3];
+    for (int j = 0; j < 3; ++j) {
+      const double z = dot3(a, d[j]);
+      xyz[j][0] = (dot3(u, d[j]) / z - cx) / hx;
+      xyz[j][1] = (dot3(v, d[j]) / z - cy) / hy;
+      xyz[j][2] = -1.0 / z;
+    }
+    const double e1x = xyz[1][0] - xyz[0][0], e1y = xyz[1][1] - xyz[0][1];
+    const double e2x = xyz[2][0] - xyz[0][0], e2y = xyz[2][1] - xyz[0][1];
+    const double area2 = std::fabs(e1x * e2y - e1y * e2x);
+    const double size2 = std::max(e1x * e1x + e1y * e1y, e2x * e2x + e2y * e2y);
+    if (!(area2 > kDegenerateRelArea * size2)) return;
+    for (int j = 0; j < 3; ++j) tri.insert(tri.end(), xyz[j], xyz[j] + 3);
+    labels.push_back(label);
+    pieces.push_back(pc);
+  };
+
+  for (std::int64_t h = 0; h < num_hits; ++h) {
+    const std::int64_t f = hits[h];
+    if (f == own) continue;
+    const double* vf = in.triangles + 9 * f;
+    const int side = face_side(vf, p);
+    if (side == 0) continue;
+    const std::int64_t label = (in.emitter[f] == l && side > 0) ? f + 1 : 0;
+    double d[3][3], z[3];
+    int inside = 0;
+    for (int j = 0; j < 3; ++j) {
+      sub3(vf + 3 * j, p, d[j]);
+      z[j] = dot3(a, d[j]);
+      inside += z[j] >= near;
+    }
+    if (inside == 0) continue;
+    auto crossing = [&](int i, int k, double* out) {  // edge i -> k meets z = near (z[i], z[k] on both sides)
+      const double t = (near - z[i]) / (z[k] - z[i]);
+      for (int c = 0; c < 3; ++c) out[c] = d[i][c] + t * (d[k][c] - d[i][c]);
+    };
+    if (inside == 3) {
+      add_piece(Piece{f, {0, 1, 2}, {0, 1, 2}}, d, label);
+    } else if (inside == 1) {
+      // Rotate so the inside vertex is A; (A, AB, AC) keeps the winding.
+      const int A = z[0] >= near ? 0 : (z[1] >= near ? 1 : 2), B = (A + 1) % 3, C = (A + 2) % 3;
+      double q[3][3];
+      for (int c = 0; c < 3; ++c) q[0][c] = d[A][c];
+      crossing(A, B, q[1]);
+      crossing(A, C, q[2]);
+      add_piece(Piece{f, {A, A, A}, {A, B, C}}, q, label);
+    } else {
+      // Outside vertex C last: quad A, B, BC, CA cut into (A, B, BC) and (A, BC, CA).
+      const int C = z[0] < near ? 0 : (z[1] < near ? 1 : 2), A = (C + 1) % 3, B = (C + 2) % 3;
+      double q[3][3], r[3][3];
+      for (int c = 0; c < 3; ++c) q[0][c] = d[A][c], q[1][c] = d[B][c], r[0][c] = d[A][c];
+      crossing(B, C, q[2]);
+      crossing(C, A, r[2]);  // crossing on the edge C -> A (orientation does not matter for the point)
+      for (int c = 0; c < 3; ++c) r[1][c] = q[2][c];
+      add_piece(Piece{f, {A, B, B}, {A, B, C}}, q, label);
+      add_piece(Piece{f, {A, B, C}, {A, C, A}}, r, label);
+    }
+  }
+  const std::int64_t n = std::int64_t(labels.size());
+  if (n == 0) return;
+  static const double window[8] = {-1.0, -1.0, 1.0, -1.0, 1.0, 1.0, -1.0, 1.0};
+  VectorizeOptions opt;
+  opt.split_penetrating = true;
+  engine.reset(window, 4, tri.data(), labels.data(), n, opt);
+  engine.insert_all();
+
+  out_id.assign(std::size_t(n), -1);
+  auto piece_id = [&](std::int64_t i) -> std::int64_t {
+    if (out_id[i] < 0) {
+      out_id[i] = std::int32_t(res.pieces.size() / 7);
+      const Piece& pc = pieces[i];
+      const std::int64_t row[7] = {pc.face, pc.a[0], pc.b[0], pc.a[1], pc.b[1], pc.a[2], pc.b[2]};
+      res.pieces.insert(res.pieces.end(), row, row + 7);
+    }
+    return out_id[i];
+  };
+  auto line_row = [&](const LineRec& lr, std::int64_t* row) {
+    row[0] = lr.type, row[1] = lr.a, row[2] = lr.b;
+    if (lr.type == kTriangleEdge) row[1] = piece_id(lr.a);
+    if (lr.type == kPenetration) row[1] = piece_id(lr.a), row[2] = piece_id(lr.b);
+    if (lr.type == kWindowEdge) row[2] = -1;
+  };
+  for (const VisiblePolygon& poly : engine.tree().polygons()) {
+    if (poly.node < 0 || poly.owner < 0 || labels[poly.owner] == 0) continue;
+    for (const Vertex& vx : poly.ring) {
+      const double X = cx + to_double(vx.p.x) * hx, Y = cy + to_double(vx.p.y) * hy;
+      for (int c = 0; c < 3; ++c) res.directions.push_back(a[c] + X * u[c] + Y * v[c]);
+      const ProvRec pr = engine.prov(vx.prov);
+      std::int64_t row[7] = {pr.kind, -1, -1, -1, -1, -1, -1};
+      if (pr.kind == kTriangleVertex) {
+        row[1] = piece_id(pr.a), row[2] = pr.b;
+      } else if (pr.kind == kWindowCorner) {
+        row[1] = pr.a;
+      } else {
+        line_row(engine.line(pr.line_a), row + 1);
+        line_row(engine.line(pr.line_b), row + 4);
+      }
+      res.prov.insert(res.prov.end(), row, row + 7);
+    }
+    res.counts.push_back(std::int64_t(poly.ring.size()));
+    res.face.push_back(pieces[poly.owner].face);
+  }
+}
+
+}  // namespace
+
+void setup_shadow_beams(const ShadowInputs& in, double max_half_angle, ShadowBeams& out) {
+  if (!(max_half_angle > 0.0 && max_half_angle < 1.5707963267948966))
+    throw std::invalid_argument("max_half_angle must be in (0, pi/2)");
+  const auto by_light = faces_by_light(in);
+  const double cos_max = std::cos(max_half_angle);
+  std::vector<PointBeams> per(std::size_t(in.num_points));
+#ifdef TORCHVEC_WITH_OPENMP
+#pragma omp parallel for schedule(dynamic, 64)
+#endif
+  for (std::int64_t s = 0; s < in.num_points; ++s) setup_point(in, by_light, s, cos_max, per[s]);
+  out = ShadowBeams{};
+  for (const PointBeams& r : per) {
+    if (!r.error.empty()) throw std::invalid_argument(r.error);
+    append(out.point, r.beams.point);
+    append(out.light, r.beams.light);
+    append(out.frame, r.beams.frame);
+    append(out.window, r.beams.window);
+    append(out.near, r.beams.near);
+    append(out.far, r.beams.far);
+    append(out.corners, r.beams.corners);
+  }
+}
+
+void shadow_beam_polygons(const ShadowInputs& in, const ShadowBeams& beams, const std::int64_t* hit_offsets,
+                          const std::int64_t* hit_indices, ShadowPolygons& out) {
+  const std::int64_t nb = beams.count();
+  std::vector<BeamResult> per(static_cast<std::size_t>(nb));
+#ifdef TORCHVEC_WITH_OPENMP
+#pragma omp parallel
+#endif
+  {
+    Vectorizer engine;  // one engine (and its scratch) per thread
+#ifdef TORCHVEC_WITH_OPENMP
+#pragma omp for schedule(dynamic, 8)
+#endif
+    for (std::int64_t b = 0; b < nb; ++b)
+      run_beam(in, beams, b, hit_indices + hit_offsets[b], hit_offsets[b + 1] - hit_offsets[b], engine, per[b]);
+  }
+  out = ShadowPolygons{};
+  out.offsets.assign(1, 0);
+  for (std::int64_t b = 0; b < nb; ++b) {
+    BeamResult& r = per[b];
+    const std::int64_t base = std::int64_t(out.pieces.size() / 7);
+    for (std::size_t k = 0; k < r.prov.size(); k += 7) {
+      std::int64_t* row = &r.prov[k];
+      if (row[0] == kTriangleVertex) row[1] += base;
+      if (row[0] != kCrossing) continue;
+      for (int side = 0; side < 2; ++side) {
+        std::int64_t* line = row + 1 + 3 * side;
+        if (line[0] == kTriangleEdge) line[1] += base;
+        if (line[0] == kPenetration) line[1] += base, line[2] += base;
+      }
+    }
+    append(out.directions, r.directions);
+    append(out.prov, r.prov);
+    append(out.pieces, r.pieces);
+    out.piece_beam.insert(out.piece_beam.end(), r.pieces.size() / 7, b);
+    for (std::size_t k = 0; k < r.counts.size(); ++k) {
+      out.offsets.push_back(out.offsets.back() + r.counts[k]);
+      out.beam.push_back(b);
+      out.face.push_back(r.face[k]);
+    }
+  }
+}
+
+}  // namespace tv

@@ -1,0 +1,87 @@
+// Shadow beams (paper §5.2): from a shading point towards one area light, the discrete
+// part of "which parts of the light does the point see?". Two stages, batched over
+// (shading point, light) pairs, so that the caller can run the scene BVH's frustum query
+// in between with its own tree (torchvec/shadow_beams.py drives them):
+//
+//   1. setup_shadow_beams: one beam per pair that can receive light (the point is in front
+//      of at least one face of the light and the light reaches above the point's horizon).
+//      Beam frame: axis a = normalised mean of the unit directions to the vertices of the
+//      light's front faces; u, v orthonormal with u x v = -a, so that counter-clockwise in
+//      the image plane (x right, y up, looking along a) is counter-clockwise as seen from
+//      the point. Image plane at distance 1: a direction d maps to (u.d, v.d) / (a.d).
+//      Window: bounding box of the projected front-face vertices, enlarged by a relative
+//      1e-6, mapped to the engine's [-1, 1]^2 by X = cx + x hx, Y = cy + y hy.
+//      near = kNearFraction * (nearest front-face vertex along a), far = farthest one
+//      (times 1 + 1e-6): the frustum for the scene BVH.
+//   2. shadow_beam_polygons: per beam, the candidate faces (BVH hits) minus the point's
+//      own face and minus faces whose plane passes through the point (seen edge-on: they
+//      cover no solid angle; this is what keeps coplanar neighbours of the own face from
+//      leaking or blocking), clipped in 3D to the near plane (a crossing face becomes 1 or
+//      2 "pieces"), projected with depth -1/z (affine in the image, smaller = nearer),
+//      labelled (each front face of the beam's light its own label, every other face one
+//      shared occluder label: back faces of the light and other lights' faces occlude),
+//      vectorized, and the visible polygons owned by the light's front faces kept with
+//      their provenance expressed in pieces (encoding: torchvec/shadow_beams.py, the one
+//      place it is documented; the numbers below mirror it).
+//
+// Plain arrays and std containers only (no torch). Beams run in parallel (OpenMP), one
+// engine per thread; outputs are concatenated in beam order, so they do not depend on
+// the thread count.
+#pragma once
+
+#include <cstdint>
+#include <vector>
+
+namespace tv {
+
+// Fraction of the distance to the light's nearest vertex at which the near plane sits.
+// Smaller leaks less light at contacts with thin occluders, but widens the depth range
+// of the beam, and the engine's depth tolerance is relative to that range (1e-9 of it):
+// 1e-4 keeps depth ties resolved to ~1e-5 of the light's distance.
+constexpr double kNearFraction = 1e-4;
+
+// Scene and shading points, row-major float64 / int64.
+struct ShadowInputs {
+  const double* triangles = nullptr;     // [F][3][3] world space
+  const std::int64_t* emitter = nullptr; // [F] light index, -1 for non-emitting faces
+  std::int64_t num_faces = 0;            // F
+  const double* points = nullptr;        // [S][3]
+  const double* normals = nullptr;       // [S][3] unit, the side being shaded
+  const std::int64_t* own_face = nullptr;// [S] face each point lies on, -1 = none
+  std::int64_t num_points = 0;           // S
+};
+
+// Stage 1 result, one entry per beam (ordered by point, then light).
+struct ShadowBeams {
+  std::vector<std::int64_t> point;  // [B] shading point
+  std::vector<std::int64_t> light;  // [B] light index
+  std::vector<double> frame;        // [B][3][3] rows u, v, a (world space)
+  std::vector<double> window;       // [B][4] cx, cy, hx, hy (image plane at distance 1)
+  std::vector<double> near, far;    // [B] distances along a
+  std::vector<double> corners;      // [B][4][3] world-space window corners p + a + X u + Y v, CCW from p
+  std::int64_t count() const { return std::int64_t(point.size()); }
+};
+
+// Throws std::invalid_argument naming the point and light when a light subtends more
+// than max_half_angle (radians) around its beam axis.
+void setup_shadow_beams(const ShadowInputs& in, double max_half_angle, ShadowBeams& out);
+
+// Stage 2 result. Provenance rows [V][7] follow torchvec/provenance.py, with "triangle"
+// meaning a row of `pieces`; pieces [Q][7] = (face, a0, b0, a1, b1, a2, b2): piece vertex
+// j is corner a_j of the face when a_j == b_j, else the crossing of the face's edge
+// a_j -> b_j with the beam's near plane.
+struct ShadowPolygons {
+  std::vector<double> directions;     // [V][3] engine's vertex as a world direction from the point
+  std::vector<std::int64_t> offsets;  // [P + 1]
+  std::vector<std::int64_t> beam;     // [P]
+  std::vector<std::int64_t> face;     // [P] emitter face
+  std::vector<std::int64_t> prov;     // [V][7]
+  std::vector<std::int64_t> pieces;   // [Q][7]
+  std::vector<std::int64_t> piece_beam;  // [Q]
+};
+
+// hit_offsets [B + 1] / hit_indices: the faces meeting each beam's frustum.
+void shadow_beam_polygons(const ShadowInputs& in, const ShadowBeams& beams, const std::int64_t* hit_offsets,
+                          const std::int64_t* hit_indices, ShadowPolygons& out);
+
+}  // namespace tv

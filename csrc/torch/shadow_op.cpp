@@ -1,0 +1,131 @@
+// torch glue for shadow beams (paper §5.2): torchvec::shadow_beam_setup and
+// torchvec::shadow_beam_polygons (csrc/core/shadow_beams.h). torchvec/shadow_beams.py
+// validates values and runs the scene BVH's frustum query between the two; the checks
+// here guard direct torch.ops calls. Core exceptions (std::invalid_argument) become ValueError.
+#include <torch/library.h>
+#include <torch/torch.h>
+
+#include <stdexcept>
+
+#include "core/shadow_beams.h"
+#include "torch/tensor_utils.h"
+
+namespace tvt {
+
+namespace {
+
+tv::ShadowInputs shadow_inputs(const at::Tensor& triangles, const at::Tensor& emitter, const at::Tensor& points,
+                               const at::Tensor& normals, const at::Tensor& own_face) {
+  check_cpu_contiguous(triangles, at::kDouble, "triangles");
+  check_cpu_contiguous(emitter, at::kLong, "emitter");
+  check_cpu_contiguous(points, at::kDouble, "points");
+  check_cpu_contiguous(normals, at::kDouble, "normals");
+  check_cpu_contiguous(own_face, at::kLong, "own_face");
+  TORCH_CHECK_VALUE(triangles.dim() == 3 && triangles.size(1) == 3 && triangles.size(2) == 3,
+                    "triangles must have shape [F, 3, 3], got ", triangles.sizes());
+  const std::int64_t f = triangles.size(0);
+  TORCH_CHECK_VALUE(emitter.dim() == 1 && emitter.size(0) == f, "emitter must have shape [", f, "]");
+  TORCH_CHECK_VALUE(points.dim() == 2 && points.size(1) == 3, "points must have shape [S, 3], got ", points.sizes());
+  const std::int64_t s = points.size(0);
+  TORCH_CHECK_VALUE(normals.sizes() == points.sizes(), "normals must have shape [", s, ", 3]");
+  TORCH_CHECK_VALUE(own_face.dim() == 1 && own_face.size(0) == s, "own_face must have shape [", s, "]");
+  tv::ShadowInputs in;
+  in.triangles = triangles.data_ptr<double>();
+  in.emitter = emitter.data_ptr<std::int64_t>();
+  in.num_faces = f;
+  in.points = points.data_ptr<double>();
+  in.normals = normals.data_ptr<double>();
+  in.own_face = own_face.data_ptr<std::int64_t>();
+  in.num_points = s;
+  for (std::int64_t k = 0; k < f; ++k) TORCH_CHECK_VALUE(in.emitter[k] >= -1, "emitter values must be >= -1");
+  for (std::int64_t k = 0; k < s; ++k)
+    TORCH_CHECK_VALUE(in.own_face[k] >= -1 && in.own_face[k] < f, "own_face values must be in [-1, ", f, ")");
+  return in;
+}
+
+}  // namespace
+
+std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor> shadow_beam_setup(
+    const at::Tensor& triangles, const at::Tensor& emitter, const at::Tensor& points, const at::Tensor& normals,
+    const at::Tensor& own_face, double max_half_angle) {
+  const tv::ShadowInputs in = shadow_inputs(triangles, emitter, points, normals, own_face);
+  tv::ShadowBeams b;
+  try {
+    tv::setup_shadow_beams(in, max_half_angle, b);
+  } catch (const std::invalid_argument& e) {
+    TORCH_CHECK_VALUE(false, e.what());
+  }
+  const std::int64_t n = b.count();
+  return {vector_to_tensor(b.point, {n}, at::kLong),        vector_to_tensor(b.light, {n}, at::kLong),
+          vector_to_tensor(b.frame, {n, 3, 3}, at::kDouble), vector_to_tensor(b.window, {n, 4}, at::kDouble),
+          vector_to_tensor(b.near, {n}, at::kDouble),        vector_to_tensor(b.far, {n}, at::kDouble),
+          vector_to_tensor(b.corners, {n, 4, 3}, at::kDouble)};
+}
+
+std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor> shadow_beam_polygons(
+    const at::Tensor& triangles, const at::Tensor& emitter, const at::Tensor& points, const at::Tensor& normals,
+    const at::Tensor& own_face, const at::Tensor& beam_point, const at::Tensor& beam_light, const at::Tensor& frame,
+    const at::Tensor& window, const at::Tensor& near, const at::Tensor& hit_offsets, const at::Tensor& hit_indices) {
+  const tv::ShadowInputs in = shadow_inputs(triangles, emitter, points, normals, own_face);
+  check_cpu_contiguous(beam_point, at::kLong, "beam_point");
+  check_cpu_contiguous(beam_light, at::kLong, "beam_light");
+  check_cpu_contiguous(frame, at::kDouble, "frame");
+  check_cpu_contiguous(window, at::kDouble, "window");
+  check_cpu_contiguous(near, at::kDouble, "near");
+  check_cpu_contiguous(hit_offsets, at::kLong, "hit_offsets");
+  check_cpu_contiguous(hit_indices, at::kLong, "hit_indices");
+  const std::int64_t n = beam_point.numel();
+  TORCH_CHECK_VALUE(beam_point.dim() == 1 && beam_light.sizes() == beam_point.sizes(), "beam_light must have shape [",
+                    n, "]");
+  TORCH_CHECK_VALUE(frame.dim() == 3 && frame.size(0) == n && frame.size(1) == 3 && frame.size(2) == 3,
+                    "frame must have shape [", n, ", 3, 3]");
+  TORCH_CHECK_VALUE(window.dim() == 2 && window.size(0) == n && window.size(1) == 4, "window must have shape [", n,
+                    ", 4]");
+  TORCH_CHECK_VALUE(near.dim() == 1 && near.size(0) == n, "near must have shape [", n, "]");
+  TORCH_CHECK_VALUE(hit_offsets.dim() == 1 && hit_offsets.size(0) == n + 1, "hit_offsets must have shape [", n + 1,
+                    "]");
+  const std::int64_t* ho = hit_offsets.data_ptr<std::int64_t>();
+  const std::int64_t m = hit_indices.numel();
+  TORCH_CHECK_VALUE(ho[0] == 0 && ho[n] == m, "hit_offsets must start at 0 and end at len(hit_indices)");
+  for (std::int64_t b = 0; b < n; ++b) TORCH_CHECK_VALUE(ho[b] <= ho[b + 1], "hit_offsets must be non-decreasing");
+  const std::int64_t* hi = hit_indices.data_ptr<std::int64_t>();
+  for (std::int64_t k = 0; k < m; ++k)
+    TORCH_CHECK_VALUE(hi[k] >= 0 && hi[k] < in.num_faces, "hit_indices must index triangles");
+  tv::ShadowBeams beams;
+  const std::int64_t* bp = beam_point.data_ptr<std::int64_t>();
+  const std::int64_t* bl = beam_light.data_ptr<std::int64_t>();
+  for (std::int64_t b = 0; b < n; ++b)
+    TORCH_CHECK_VALUE(bp[b] >= 0 && bp[b] < in.num_points, "beam_point must index points");
+  beams.point.assign(bp, bp + n);
+  beams.light.assign(bl, bl + n);
+  beams.frame.assign(frame.data_ptr<double>(), frame.data_ptr<double>() + 9 * n);
+  beams.window.assign(window.data_ptr<double>(), window.data_ptr<double>() + 4 * n);
+  beams.near.assign(near.data_ptr<double>(), near.data_ptr<double>() + n);
+  tv::ShadowPolygons out;
+  tv::shadow_beam_polygons(in, beams, ho, hi, out);
+  const std::int64_t v = std::int64_t(out.directions.size() / 3), p = std::int64_t(out.beam.size());
+  const std::int64_t q = std::int64_t(out.piece_beam.size());
+  return {vector_to_tensor(out.directions, {v, 3}, at::kDouble), vector_to_tensor(out.offsets, {p + 1}, at::kLong),
+          vector_to_tensor(out.beam, {p}, at::kLong),            vector_to_tensor(out.face, {p}, at::kLong),
+          vector_to_tensor(out.prov, {v, 7}, at::kLong),         vector_to_tensor(out.pieces, {q, 7}, at::kLong),
+          vector_to_tensor(out.piece_beam, {q}, at::kLong)};
+}
+
+}  // namespace tvt
+
+TORCH_LIBRARY_FRAGMENT(torchvec, m) {
+  m.def(
+      "shadow_beam_setup(Tensor triangles, Tensor emitter, Tensor points, Tensor normals, Tensor own_face, "
+      "float max_half_angle) -> (Tensor point, Tensor light, Tensor frame, Tensor window, Tensor near, Tensor far, "
+      "Tensor corners)");
+  m.def(
+      "shadow_beam_polygons(Tensor triangles, Tensor emitter, Tensor points, Tensor normals, Tensor own_face, "
+      "Tensor beam_point, Tensor beam_light, Tensor frame, Tensor window, Tensor near, Tensor hit_offsets, "
+      "Tensor hit_indices) -> (Tensor directions, Tensor offsets, Tensor beam, Tensor face, Tensor provenance, "
+      "Tensor pieces, Tensor piece_beam)");
+}
+
+TORCH_LIBRARY_IMPL(torchvec, CPU, m) {
+  m.impl("shadow_beam_setup", &tvt::shadow_beam_setup);
+  m.impl("shadow_beam_polygons", &tvt::shadow_beam_polygons);
+}

@@ -1,0 +1,365 @@
+"""Tests of shadow beams (torchvec.shadow_beams, paper §5.2).
+
+The returned light polygons are integrated with torchvec.shading.polygon_irradiance and
+compared with independent oracles (tests/shadow_oracle.py): closed forms for unoccluded
+lights and straight shadow edges, exact shapely projections for layered random scenes, a
+ray-cast quadrature for general ones; contacts with the own face and its neighbours;
+gradcheck; bad input.
+"""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from shadow_oracle import layered_visible_form_factor, raycast_form_factor, rectangle_form_factor
+from torchvec import SceneBVH
+from torchvec.shading import polygon_irradiance
+from torchvec.shadow_beams import MAX_LIGHT_HALF_ANGLE, LightPolygons, visible_light_polygons
+
+F64 = torch.float64
+
+
+def _frame(n: torch.Tensor) -> torch.Tensor:
+    """[S, 3, 3] rows t, b, n: a differentiable orthonormal frame per unit normal."""
+    helper = torch.where((n[:, 0].abs() < 0.9).unsqueeze(1), torch.tensor([1.0, 0, 0], dtype=n.dtype),
+                         torch.tensor([0, 1.0, 0], dtype=n.dtype))
+    t = torch.linalg.cross(helper, n, dim=1)
+    t = t / t.norm(dim=1, keepdim=True)
+    b = torch.linalg.cross(n, t, dim=1)
+    return torch.stack([t, b, n], 1)
+
+
+def irradiance(lp: LightPolygons, normals: torch.Tensor) -> torch.Tensor:
+    """[S] form factor (irradiance / (pi L)) of the visible light polygons per point."""
+    frame = _frame(normals)
+    vpoint = lp.polygon_index
+    vpoint = lp.point[vpoint] if vpoint.numel() else vpoint
+    local = torch.einsum("vij,vj->vi", frame[vpoint], lp.directions)
+    e = -polygon_irradiance(local, lp.offsets, clip=False)  # CCW seen from the point: negative
+    return torch.zeros(normals.shape[0], dtype=e.dtype).index_add(0, lp.point, e)
+
+
+def quad(x0, x1, y0, y1, z, down=True):
+    """Two triangles of the rectangle at height z, front side down (or up)."""
+    a, b, c, d = [x0, y0, z], [x1, y0, z], [x1, y1, z], [x0, y1, z]
+    t = [[a, c, b], [a, d, c]] if down else [[a, b, c], [a, c, d]]
+    return torch.tensor(t, dtype=F64)
+
+
+def box(x0, x1, y0, y1, z0, z1):
+    """12 outward-facing triangles of an axis-aligned box."""
+    v = np.array([[x, y, z] for z in (z0, z1) for y in (y0, y1) for x in (x0, x1)], dtype=np.float64)
+    faces = [(0, 2, 3), (0, 3, 1), (4, 5, 7), (4, 7, 6), (0, 1, 5), (0, 5, 4),
+             (2, 6, 7), (2, 7, 3), (0, 4, 6), (0, 6, 2), (1, 3, 7), (1, 7, 5)]
+    return torch.tensor(v[np.array(faces)], dtype=F64)
+
+
+def run(tris, emitter, points, normals, own=None):
+    pts = torch.as_tensor(points, dtype=F64).reshape(-1, 3)
+    nrm = torch.as_tensor(normals, dtype=F64).reshape(-1, 3).expand_as(pts).contiguous()
+    own = torch.full((pts.shape[0],), -1) if own is None else torch.as_tensor(own).reshape(-1)
+    lp = visible_light_polygons(tris, torch.as_tensor(emitter), pts, nrm, own)
+    return lp, irradiance(lp, nrm)
+
+
+UP = [0.0, 0.0, 1.0]
+
+
+def test_unoccluded_parallel_square():
+    for a, h in [(1.0, 2.0), (0.3, 1.0), (2.0, 0.7)]:
+        _, e = run(quad(-a, a, -a, a, h), [0, 0], [0.0, 0.0, 0.0], UP)
+        assert abs(float(e) - rectangle_form_factor(-a, a, -a, a, h)) < 1e-12
+
+
+def test_unoccluded_offset_rectangles():
+    rng = np.random.default_rng(0)
+    for _ in range(10):
+        x0, y0 = rng.uniform(-2, 1, 2)
+        x1, y1 = x0 + rng.uniform(0.1, 2), y0 + rng.uniform(0.1, 2)
+        h = rng.uniform(0.3, 2)
+        px, py = rng.uniform(-0.5, 0.5, 2)
+        _, e = run(quad(x0, x1, y0, y1, h), [0, 0], [px, py, 0.0], UP)
+        expect = rectangle_form_factor(x0 - px, x1 - px, y0 - py, y1 - py, h)
+        assert abs(float(e) - expect) < 1e-12
+
+
+def test_output_layout_and_orientation():
+    lp, _ = run(quad(-1, 1, -1, 1, 2.0), [3, 3], [[0.0, 0.0, 0.0], [0.5, 0.0, 0.0]], UP)
+    assert lp.offsets[0] == 0 and lp.offsets[-1] == lp.directions.shape[0]
+    assert torch.all(lp.offsets[1:] - lp.offsets[:-1] >= 3)
+    assert set(lp.point.tolist()) == {0, 1} and set(lp.face.tolist()) == {0, 1}
+    assert torch.all(lp.light == 3)
+    assert torch.allclose(lp.directions.norm(dim=1), torch.ones(lp.directions.shape[0], dtype=F64))
+    # Counter-clockwise as seen from the point: the right-hand normal of the turn points back
+    # at the viewer, against the viewing direction.
+    for k in range(len(lp)):
+        d = lp.directions[lp.offsets[k]:lp.offsets[k + 1]]
+        turn = torch.linalg.cross(d, d.roll(-1, 0), dim=1).sum(0)
+        assert float(turn @ d.mean(0)) < 0
+
+
+def test_light_facing_away_gives_nothing():
+    lp, e = run(quad(-1, 1, -1, 1, 2.0, down=False), [0, 0], [0.0, 0.0, 0.0], UP)
+    assert len(lp) == 0 and float(e) == 0.0
+
+
+def test_light_below_horizon_gives_nothing():
+    lp, _ = run(quad(-1, 1, -1, 1, 2.0), [0, 0], [0.0, 0.0, 0.0], [0.0, 0.0, -1.0])
+    assert len(lp) == 0
+
+
+def test_light_partly_below_horizon():
+    # Vertical light x = 1 facing -x, z in [-1, 1]: the half above z = 0 counts.
+    v = torch.tensor([[[1.0, -1, -1], [1.0, 1, 1], [1.0, 1, -1]], [[1.0, -1, -1], [1.0, -1, 1], [1.0, 1, 1]]], dtype=F64)
+    _, e = run(v, [0, 0], [0.0, 0.0, 0.0], UP)
+    # Perpendicular rectangle x = c, |y| <= b, 0 <= z <= a (Howell): 2 F(c, b, a).
+    c, b, a = 1.0, 1.0, 1.0
+    xx, yy = a / b, c / b
+    r = math.sqrt(xx * xx + yy * yy)
+    f = (math.atan(1 / yy) - yy / r * math.atan(1 / r)) / (2 * math.pi)
+    assert abs(float(e) - 2 * f) < 1e-12
+    # Tilted normal: compare with a ray-cast quadrature (independent).
+    n = np.array([0.6, 0.0, 0.8])
+    _, e2 = run(v, [0, 0], [0.0, 0.0, 0.0], n.tolist())
+    ref = raycast_form_factor(v.numpy(), [0, 1], np.zeros(3), n, n=300)
+    assert abs(float(e2) - ref) < 2e-4
+
+
+def test_straight_edge_penumbra_closed_form():
+    # Light [-1,1]^2 at z = 2 facing down; an occluding half-plane x < 0 at z = 1. From the
+    # ground point (x, y), the visible light is x_l > -x: a rectangle in closed form.
+    occ = quad(-10.0, 0.0, -10.0, 10.0, 1.0, down=False)
+    tris = torch.cat([quad(-1, 1, -1, 1, 2.0), occ])
+    xs = np.array([-1.2, -0.9, -0.5, -0.1, 0.0, 0.3, 0.77, 0.999, 1.2])
+    pts = np.c_[xs, np.full_like(xs, 0.25), np.zeros_like(xs)]
+    _, e = run(tris, [0, 0, -1, -1], pts, UP)
+    for k, x in enumerate(xs):
+        lo = min(max(-1.0, -x), 1.0)
+        expect = rectangle_form_factor(lo - x, 1 - x, -1 - 0.25, 1 - 0.25, 2.0)
+        assert abs(float(e[k]) - expect) < 1e-9, (x, float(e[k]), expect)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_layered_random_occluders_exact(seed):
+    rng = np.random.default_rng(seed)
+    lz = 2.0
+    light = quad(-1, 1, -1, 1, lz)
+    occ = []
+    for _ in range(rng.integers(1, 6)):
+        c = rng.uniform(-1.0, 1.0, 3) * [1, 1, 0] + [0, 0, rng.uniform(0.4, 1.7)]
+        v = c + rng.uniform(-0.6, 0.6, (3, 3)) * [1, 1, 0.2]
+        occ.append(v)
+    occ = np.array(occ)
+    tris = torch.cat([light, torch.tensor(occ, dtype=F64)])
+    emitter = [0, 0] + [-1] * len(occ)
+    pts = np.c_[rng.uniform(-1.5, 1.5, (8, 2)), np.zeros(8)]
+    _, e = run(tris, emitter, pts, UP)
+    lxy = np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]], dtype=np.float64)
+    for k in range(len(pts)):
+        ref = layered_visible_form_factor(lxy, lz, occ, pts[k])
+        assert abs(float(e[k]) - ref) < 1e-9, (k, float(e[k]), ref)
+
+
+def test_ground_neighbours_do_not_leak_or_block():
+    ground = quad(-3, 3, -3, 3, 0.0, down=False)
+    tris = torch.cat([ground, quad(-1, 1, -1, 1, 2.0)])
+    emitter = [-1, -1, 0, 0]
+    # On face 0, on face 1, and exactly on their shared diagonal.
+    pts = [[0.5, -0.5, 0.0], [-0.5, 0.5, 0.0], [0.2, 0.2, 0.0], [1.0, 1.0, 0.0]]
+    own = [0, 1, 0, 1]
+    _, e = run(tris, emitter, pts, UP, own)
+    for k, p in enumerate(pts):
+        expect = rectangle_form_factor(-1 - p[0], 1 - p[0], -1 - p[1], 1 - p[1], 2.0)
+        assert abs(float(e[k]) - expect) < 1e-12
+
+
+@pytest.mark.parametrize("delta", [0.0, 1e-7, 1e-3])
+def test_contact_box_on_ground(delta):
+    # Box [0,1]^3 on the ground; the point on the ground at x = 1 + delta, at the foot of the
+    # wall x = 1. Light x in [-1, 2], y in [-0.5, 1.5] at z = 3, facing down. Seen from the
+    # point, the box hides exactly x_l < 1 - 2 delta (the top edge x = 1, z = 1 projected).
+    ground = quad(-5, 5, -5, 5, 0.0, down=False)
+    tris = torch.cat([ground, box(0, 1, 0, 1, 0, 1), quad(-1, 2, -0.5, 1.5, 3.0)])
+    emitter = [-1] * 14 + [0, 0]
+    px = 1.0 + delta
+    _, e = run(tris, emitter, [px, 0.5, 0.0], UP, [0])  # ground face 0 is y < x
+    lo = 1.0 - 2.0 * delta
+    expect = rectangle_form_factor(lo - px, 2 - px, -0.5 - 0.5, 1.5 - 0.5, 3.0)
+    assert abs(float(e[0]) - expect) < 1e-9
+
+
+def test_other_lights_occlude():
+    # Light 1 (small, facing down at z = 1) hides part of light 0 (z = 2) and vice versa
+    # light 0 is no occluder for light 1 (behind it). Light 1 is opaque for light 0.
+    l0 = quad(-1, 1, -1, 1, 2.0)
+    l1 = quad(-0.3, 0.3, -0.3, 0.3, 1.0)
+    tris = torch.cat([l0, l1])
+    lp, _ = run(tris, [0, 0, 1, 1], [0.0, 0.0, 0.0], UP)
+    nrm = torch.tensor([UP], dtype=F64)
+    per_light = [float(irradiance(select(lp, lp.light == k), nrm)) for k in (0, 1)]
+    lxy = np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]], dtype=np.float64)
+    ref0 = layered_visible_form_factor(lxy, 2.0, l1.numpy(), np.zeros(3))
+    assert abs(per_light[0] - ref0) < 1e-9
+    assert abs(per_light[1] - rectangle_form_factor(-0.3, 0.3, -0.3, 0.3, 1.0)) < 1e-12
+
+
+def select(lp: LightPolygons, keep: torch.Tensor) -> LightPolygons:
+    """The polygons of ``lp`` where ``keep`` [P] is true."""
+    counts = lp.offsets[1:] - lp.offsets[:-1]
+    vkeep = torch.repeat_interleave(keep, counts)
+    offsets = torch.cat([torch.zeros(1, dtype=torch.int64), torch.cumsum(counts[keep], 0)])
+    return LightPolygons(lp.directions[vkeep], offsets, lp.point[keep], lp.face[keep], lp.light[keep])
+
+
+def test_back_faces_of_the_light_occlude():
+    # A closed tetrahedral light seen from below: only the faces facing the point emit;
+    # the others are behind them anyway. A bent light whose back face hides a front face:
+    # a "V" roof: face A tilts so that its back shadows part of face B from the point.
+    a = torch.tensor([[[-1.0, -1, 2], [-1.0, 1, 2], [1.0, 0, 1.0]]], dtype=F64)  # faces down-ish
+    b = torch.tensor([[[-1.0, -1, 3], [1.0, 1, 3], [-1.0, 1, 3]]], dtype=F64)
+    for emitter in ([0, 0], [0, 1]):
+        tris = torch.cat([a, b])
+        point = np.array([0.5, 0.0, 0.0])
+        _, e = run(tris, emitter, point, UP)
+        ref = raycast_form_factor(tris.numpy(), [0, 1], point, np.array(UP), n=300)
+        assert abs(float(e[0]) - ref) < 3e-4
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_random_scene_against_raycast(seed):
+    rng = np.random.default_rng(100 + seed)
+    light = quad(-0.8, 0.8, -0.8, 0.8, 2.0)
+    occ = torch.tensor(rng.uniform(-1, 1, (6, 3, 3)) * [1.0, 1.0, 0.6] + [0, 0, 1.1], dtype=F64)
+    tris = torch.cat([light, occ])
+    emitter = [0, 0] + [-1] * 6
+    pts = np.c_[rng.uniform(-1, 1, (3, 2)), np.zeros(3)]
+    normals = np.array([[0.0, 0.0, 1.0], [0.3, 0.0, math.sqrt(1 - 0.09)], [0.0, -0.5, math.sqrt(0.75)]])
+    for k in range(3):
+        _, e = run(tris, emitter, pts[k], normals[k].tolist())
+        ref = raycast_form_factor(tris.numpy(), [0, 1], pts[k], normals[k], n=250)
+        assert abs(float(e[0]) - ref) < 1e-3 * max(ref, 0.05) + 2e-4, (k, float(e[0]), ref)
+
+
+def test_bvh_argument_matches_internal():
+    tris = torch.cat([quad(-1, 1, -1, 1, 2.0), box(-0.2, 0.2, -0.2, 0.2, 0.8, 1.0)])
+    emitter = torch.tensor([0, 0] + [-1] * 12)
+    pts = torch.tensor([[0.1, 0.0, 0.0], [0.5, 0.4, 0.0]], dtype=F64)
+    nrm = torch.tensor([UP, UP], dtype=F64)
+    own = torch.tensor([-1, -1])
+    a = visible_light_polygons(tris, emitter, pts, nrm, own)
+    b = visible_light_polygons(tris, emitter, pts, nrm, own, bvh=SceneBVH(tris))
+    assert torch.equal(a.offsets, b.offsets) and torch.equal(a.directions, b.directions)
+
+
+def _scalar(faces, emitter, own):
+    """Total form factor as a function of (mesh vertices, points, raw normals).
+
+    Faces index one vertex tensor, as in a mesh: where two faces share a vertex, the engine
+    may attribute a polygon corner to either copy, so only the gradient w.r.t. the shared
+    vertex (the sum over its copies) is defined, not w.r.t. each face's copy alone.
+    """
+    faces = torch.tensor(faces)
+
+    def f(verts, pts, nraw):
+        nrm = nraw / nraw.norm(dim=1, keepdim=True)
+        lp = visible_light_polygons(verts[faces], torch.tensor(emitter), pts, nrm, torch.tensor(own))
+        return irradiance(lp, nrm)
+    return f
+
+
+SQUARE_LIGHT = ([[-1.0, -1, 2], [1.0, -1, 2], [1.0, 1, 2], [-1.0, 1, 2]], [[0, 2, 1], [0, 3, 2]])
+
+
+def test_gradcheck_occluded():
+    occ = [[-0.7, -0.3, 1.0], [0.4, -0.5, 1.1], [0.1, 0.6, 0.9],
+           [-0.2, 0.1, 1.5], [0.6, 0.2, 0.7], [0.0, 0.9, 1.2]]  # a penetrating pair
+    verts = torch.tensor(SQUARE_LIGHT[0] + occ, dtype=F64, requires_grad=True)
+    faces = SQUARE_LIGHT[1] + [[4, 5, 6], [7, 8, 9]]
+    pts = torch.tensor([[0.1, 0.05, 0.0], [-0.3, 0.2, 0.1]], dtype=F64, requires_grad=True)
+    nraw = torch.tensor([[0.1, 0.2, 1.0], [0.0, -0.3, 1.0]], dtype=F64, requires_grad=True)
+    f = _scalar(faces, [0, 0, -1, -1], [-1, -1])
+    assert torch.autograd.gradcheck(f, (verts, pts, nraw), eps=1e-6, atol=1e-6)
+
+
+def test_gradcheck_horizon_clip():
+    # A vertical light crossing the horizon of a tilted normal, partly hidden by a triangle.
+    verts = torch.tensor([[1.0, -1, -1], [1.0, 1, 1], [1.0, 1, -1], [1.0, -1, 1],
+                          [0.5, -0.2, 0.2], [0.6, 0.3, 0.5], [0.4, 0.35, 0.1]], dtype=F64, requires_grad=True)
+    faces = [[0, 1, 2], [0, 3, 1], [4, 5, 6]]
+    pts = torch.tensor([[0.0, 0.0, 0.0]], dtype=F64, requires_grad=True)
+    nraw = torch.tensor([[0.2, 0.1, 1.0]], dtype=F64, requires_grad=True)
+    f = _scalar(faces, [0, 0, -1], [-1])
+    assert torch.autograd.gradcheck(f, (verts, pts, nraw), eps=1e-6, atol=1e-6)
+
+
+def test_gradcheck_receiver_on_mesh():
+    # The point lies on a ground face (own_face) whose coplanar neighbour must not matter;
+    # the point moves with the ground vertices through barycentric weights.
+    ground = [[-2.0, -2, 0], [2.0, -2, 0], [2.0, 2, 0], [-2.0, 2, 0]]
+    occ = [[-0.5, -0.4, 1.0], [0.5, -0.25, 1.2], [0.0, 0.5, 0.8]]
+    verts = torch.tensor(SQUARE_LIGHT[0] + ground + occ, dtype=F64, requires_grad=True)
+    faces = torch.tensor(SQUARE_LIGHT[1] + [[4, 5, 6], [4, 6, 7], [8, 9, 10]])
+    bary = torch.tensor([0.3, 0.5, 0.2], dtype=F64)
+
+    def f(v):
+        pts = (bary[:, None] * v[faces[2]]).sum(0, keepdim=True)
+        nrm = torch.linalg.cross(v[faces[2], 1] - v[faces[2], 0], v[faces[2], 2] - v[faces[2], 0]).reshape(1, 3)
+        nrm = nrm / nrm.norm()
+        lp = visible_light_polygons(v[faces], torch.tensor([0, 0, -1, -1, -1]), pts, nrm, torch.tensor([2]))
+        return irradiance(lp, nrm)
+    assert torch.autograd.gradcheck(f, (verts,), eps=1e-6, atol=1e-6)
+
+
+def test_no_emitters_and_no_points():
+    tris = box(0, 1, 0, 1, 0, 1)
+    lp = visible_light_polygons(tris, torch.full((12,), -1), torch.zeros(1, 3, dtype=F64),
+                                torch.tensor([UP], dtype=F64), torch.tensor([-1]))
+    assert len(lp) == 0 and lp.directions.shape == (0, 3) and lp.offsets.tolist() == [0]
+    lp = visible_light_polygons(tris, torch.zeros(12, dtype=torch.int64), torch.zeros(0, 3, dtype=F64),
+                                torch.zeros(0, 3, dtype=F64), torch.zeros(0, dtype=torch.int64))
+    assert len(lp) == 0
+
+
+def test_light_too_wide_is_refused():
+    # A point almost touching a large light: directions span nearly a hemisphere.
+    assert MAX_LIGHT_HALF_ANGLE < math.pi / 2
+    with pytest.raises(ValueError, match="light 0.*point 0"):
+        run(quad(-10, 10, -10, 10, 0.01), [0, 0], [0.0, 0.0, 0.0], UP)
+
+
+def test_bad_inputs():
+    tris = quad(-1, 1, -1, 1, 2.0)
+    em = torch.tensor([0, 0])
+    p = torch.zeros(1, 3, dtype=F64)
+    n = torch.tensor([UP], dtype=F64)
+    own = torch.tensor([-1])
+    with pytest.raises(ValueError, match="triangles"):
+        visible_light_polygons(tris[:, :2], em, p, n, own)
+    with pytest.raises(TypeError, match="triangles"):
+        visible_light_polygons(tris.long(), em, p, n, own)
+    with pytest.raises(ValueError, match="triangles"):
+        visible_light_polygons(tris * math.nan, em, p, n, own)
+    with pytest.raises(ValueError, match="emitter"):
+        visible_light_polygons(tris, torch.tensor([0]), p, n, own)
+    with pytest.raises(TypeError, match="emitter"):
+        visible_light_polygons(tris, torch.tensor([0.0, 0.0]), p, n, own)
+    with pytest.raises(ValueError, match="emitter"):
+        visible_light_polygons(tris, torch.tensor([0, -2]), p, n, own)
+    with pytest.raises(ValueError, match="points"):
+        visible_light_polygons(tris, em, torch.zeros(1, 2, dtype=F64), n, own)
+    with pytest.raises(ValueError, match="points"):
+        visible_light_polygons(tris, em, torch.full((1, 3), math.inf, dtype=F64), n, own)
+    with pytest.raises(ValueError, match="normals"):
+        visible_light_polygons(tris, em, p, torch.tensor([[0.0, 0.0, 2.0]], dtype=F64), own)
+    with pytest.raises(ValueError, match="normals"):
+        visible_light_polygons(tris, em, p, torch.zeros(2, 3, dtype=F64), own)
+    with pytest.raises(ValueError, match="own_face"):
+        visible_light_polygons(tris, em, p, n, torch.tensor([2]))
+    with pytest.raises(ValueError, match="own_face"):
+        visible_light_polygons(tris, em, p, n, torch.tensor([0, 0]))
+    with pytest.raises(TypeError, match="bvh"):
+        visible_light_polygons(tris, em, p, n, own, bvh="tree")
+    with pytest.raises(ValueError, match="bvh"):
+        visible_light_polygons(tris, em, p, n, own, bvh=SceneBVH(torch.cat([tris, tris])))

@@ -1,0 +1,422 @@
+"""Shadow beams (paper §5.2): the parts of area lights that shading points see.
+
+``visible_light_polygons`` casts one beam per (shading point, area light) pair, runs exact
+hidden-surface removal in it (the C++ engine, paper Algorithm 1) and returns the visible
+parts of the light's faces as spherical polygons around the point: world-space direction
+vectors, already clipped to the point's horizon, ready for an analytic integral (paper
+Eq. 10 via ``torchvec.shading.polygon_irradiance``, or LTC). The discrete part (which
+faces, which pieces, which lines make each vertex) is done in C++
+(``csrc/core/shadow_beams.h``); the directions are rebuilt here from provenance with plain
+differentiable torch ops, so gradients reach the scene triangles (occluders, receivers,
+lights), the points and the normals.
+
+Beams (what the C++ stage does, details in ``csrc/core/shadow_beams.h``):
+    A pair gets a beam when the point is in front of at least one face of the light
+    (front = the side of ``(v1 - v0) x (v2 - v0)``) and a vertex of those faces is above
+    the horizon ``n . d > 0``. The beam's axis is the normalised mean of the unit directions
+    to the front faces' vertices; every such direction must lie within
+    ``MAX_LIGHT_HALF_ANGLE`` of the axis, else ``ValueError`` (a point almost touching a
+    large light: split the light into smaller faces). The window is the bounding box of the
+    light's projection; candidates come from the scene BVH's frustum query with a near plane
+    at ``1e-4`` of the distance to the light's nearest vertex. The point's own face and every
+    face whose plane passes through the point (seen edge-on, e.g. coplanar neighbours of the
+    own face) are left out; faces crossing the near plane are clipped in 3D into pieces.
+    Each front face of the beam's light has its own label; every other face (occluders,
+    back faces of the light, other lights' faces) shares one occluder label.
+
+Provenance encoding (the one place it is documented; ``csrc/core/shadow_beams.h`` mirrors it):
+    Every line in a shadow beam's image is a plane through the shading point ``p``; every
+    vertex is a direction from ``p``. Tables (all int64 unless noted):
+
+    * beams ``[B]``: shading point, light, frame ``[B, 3, 3]`` (rows ``u, v, a``, float64,
+      constant), window ``[B, 4]`` ``(cx, cy, hx, hy)`` (float64, constant: image point
+      ``(x, y)`` of the engine's ``[-1, 1]^2`` is the direction
+      ``a + (cx + x hx) u + (cy + y hy) v``), near ``[B]`` (float64, constant).
+    * pieces ``[Q, 7]`` = ``(face, a0, b0, a1, b1, a2, b2)`` and ``piece_beam [Q]``: the
+      triangles given to the engine. Piece vertex ``j`` is corner ``a_j`` of ``face`` when
+      ``a_j == b_j``, else the point where the face's edge ``a_j -> b_j`` crosses the near
+      plane ``a . (x - p) = near`` (axis and near constant), i.e. the direction
+      ``dA + t (dB - dA)`` with ``dX = X - p`` and ``t = (near - a.dA) / (a.dB - a.dA)``.
+    * provenance ``[V, 7]``, one row per output vertex, laid out as
+      ``torchvec.provenance`` (kind; line A = (type, a, b); line B), with "triangle" meaning a
+      row of the pieces table:
+
+      - ``TRIANGLE_VERTEX (q, k)``: piece vertex ``k`` of piece ``q``;
+      - ``WINDOW_CORNER (w)``: window corner ``w`` of the vertex's beam (constant);
+      - ``CROSSING``: the direction ``m_A x m_B`` of the two lines' planes, signed to point
+        along the beam axis, where a line's plane normal ``m`` is:
+        ``TRIANGLE_EDGE (q, e)``: ``d_e x d_{e+1}`` of piece ``q``'s vertex directions;
+        ``WINDOW_EDGE (w)``: ``D_w x D_{w+1}`` of the window corner directions (constant);
+        ``PENETRATION (q, r)``: the plane through ``p`` and the line where the planes of
+        the faces of pieces ``q`` and ``r`` meet: ``s_r n_q - s_q n_r`` with face normals
+        ``n`` and ``s = n . (p - v0)``.
+
+    The rebuilt directions are checked against the engine's own (its fixed-point vertex,
+    mapped back through the frame): rows that disagree beyond rounding use the engine's
+    direction as a constant (no gradient through that vertex) and, unless they still lie on
+    the planes their provenance names (an ill-conditioned but correct crossing), a
+    ``ProvenanceMismatchWarning`` says how many.
+
+Convention:
+    World space throughout. Directions are counter-clockwise as seen from the point (so
+    ``torchvec.shading.polygon_irradiance`` of the directions expressed in the normal's local
+    frame is NEGATIVE for a light in front: irradiance = radiance * pi * (-E), see its
+    docstring). Horizon clipping keeps ``n . d >= 0``. Float64 output.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import dataclass
+
+import torch
+
+from . import _C  # noqa: F401  (registers torch.ops.torchvec)
+from .provenance import CROSSING, PENETRATION, TRIANGLE_EDGE, TRIANGLE_VERTEX, WINDOW_CORNER, WINDOW_EDGE
+from .scene_bvh import SceneBVH
+from .validation import as_float_tensor
+
+__all__ = ["LightPolygons", "visible_light_polygons", "MAX_LIGHT_HALF_ANGLE", "ProvenanceMismatchWarning"]
+
+#: Largest angle (radians) between a beam's axis and a direction to a light vertex.
+#: Beyond it the image plane would stretch the window so far that the engine's fixed-point
+#: grid (2^-30 of the window) becomes coarse in angle; 80 degrees keeps it below ~1e-8 rad.
+MAX_LIGHT_HALF_ANGLE = math.radians(80.0)
+
+# Shading points per batch of beams: bounds the memory of the frustum-query hit lists.
+_POINTS_PER_CHUNK = 4096
+# Unit normals are accepted within this relative error.
+_UNIT_TOLERANCE = 1e-6
+# A rebuilt direction may differ from the engine's fixed-point one by its rounding: a few
+# 2^-30 of the window, i.e. of its half-size in tangent units; this allows far more.
+_REBUILD_TOLERANCE = 1e-6
+
+
+class ProvenanceMismatchWarning(RuntimeWarning):
+    """Some rebuilt light-polygon vertices disagreed with the engine (see the module docstring)."""
+
+
+@dataclass
+class LightPolygons:
+    """Visible parts of emitter faces as seen from shading points (flat, ragged).
+
+    Attributes:
+        directions: float64 ``[V, 3]``, world-space unit vectors from the polygon's shading
+            point to its vertices, counter-clockwise as seen from the point, clipped to the
+            horizon of the point's normal. Differentiable in triangles, points, normals.
+        offsets: int64 ``[P + 1]``: polygon ``k`` is ``directions[offsets[k]:offsets[k + 1]]``
+            (at least 3 vertices each).
+        point: int64 ``[P]``, the shading point.
+        face: int64 ``[P]``, the emitter face (row of ``triangles``).
+        light: int64 ``[P]``, ``emitter[face]``.
+    """
+
+    directions: torch.Tensor
+    offsets: torch.Tensor
+    point: torch.Tensor
+    face: torch.Tensor
+    light: torch.Tensor
+
+    def __len__(self) -> int:
+        return self.point.shape[0]
+
+    @property
+    def polygon_index(self) -> torch.Tensor:
+        """int64 ``[V]``: the polygon each vertex belongs to."""
+        return torch.repeat_interleave(torch.arange(len(self)), self.offsets[1:] - self.offsets[:-1])
+
+
+def _index_tensor(x, name: str, size: int) -> torch.Tensor:
+    if not isinstance(x, torch.Tensor):
+        raise TypeError(f"{name} must be a torch.Tensor, got {type(x).__name__}")
+    if x.dtype != torch.int64:
+        raise TypeError(f"{name} must have dtype torch.int64, got {x.dtype}")
+    if x.dim() != 1 or x.shape[0] != size:
+        raise ValueError(f"{name} must have shape [{size}], got {list(x.shape)}")
+    if x.device.type != "cpu":
+        raise ValueError(f"{name} must be on the CPU, got device {x.device}")
+    return x.contiguous()
+
+
+def _validate(triangles, emitter, points, normals, own_face, bvh):
+    tri = as_float_tensor(triangles, "triangles", (None, 3, 3)).to(torch.float64)
+    num_faces = tri.shape[0]
+    if num_faces == 0:
+        raise ValueError("triangles must not be empty")
+    pts = as_float_tensor(points, "points", (None, 3)).to(torch.float64)
+    nrm = as_float_tensor(normals, "normals", (pts.shape[0], 3)).to(torch.float64)
+    norm = torch.linalg.vector_norm(nrm.detach(), dim=1)
+    if bool(((norm - 1.0).abs() > _UNIT_TOLERANCE).any()):
+        worst = int((norm - 1.0).abs().argmax())
+        raise ValueError(f"normals must be unit vectors; normals[{worst}] has length {float(norm[worst]):.9g}")
+    emitter = _index_tensor(emitter, "emitter", num_faces)
+    if bool((emitter < -1).any()):
+        raise ValueError("emitter values must be a light index >= 0 or -1 (not an emitter)")
+    own_face = _index_tensor(own_face, "own_face", pts.shape[0])
+    if bool(((own_face < -1) | (own_face >= num_faces)).any()):
+        raise ValueError(f"own_face values must be -1 or a face index in [0, {num_faces})")
+    if bvh is not None:
+        if not isinstance(bvh, SceneBVH):
+            raise TypeError(f"bvh must be a torchvec.SceneBVH or None, got {type(bvh).__name__}")
+        if bvh.num_triangles != num_faces:
+            raise ValueError(f"bvh holds {bvh.num_triangles} triangles but triangles has {num_faces}")
+    return tri, emitter, pts, nrm, own_face
+
+
+def _empty(dtype=torch.float64) -> LightPolygons:
+    z = torch.zeros(0, dtype=torch.int64)
+    return LightPolygons(torch.zeros(0, 3, dtype=dtype), torch.zeros(1, dtype=torch.int64), z, z.clone(), z.clone())
+
+
+def _shift_pieces(prov: torch.Tensor, pieces_before: int) -> torch.Tensor:
+    """Add ``pieces_before`` to every piece index in provenance rows (chunk -> global)."""
+    if pieces_before == 0 or prov.shape[0] == 0:
+        return prov
+    prov = prov.clone()
+    kind = prov[:, 0]
+    prov[kind == TRIANGLE_VERTEX, 1] += pieces_before
+    for col in (1, 4):
+        t = prov[:, col]
+        crossing = kind == CROSSING
+        prov[crossing & ((t == TRIANGLE_EDGE) | (t == PENETRATION)), col + 1] += pieces_before
+        prov[crossing & (t == PENETRATION), col + 2] += pieces_before
+    return prov
+
+
+def _run_engine(tri_d, emitter, pts_d, nrm_d, own_face, bvh):
+    """The C++ stages over chunks of points; returns the concatenated tables."""
+    out = {k: [] for k in ("point", "light", "frame", "window", "near", "dirs", "offsets", "pbeam", "face", "prov",
+                           "pieces", "piece_beam")}
+    num_beams = num_pieces = num_verts = 0
+    for s0 in range(0, pts_d.shape[0], _POINTS_PER_CHUNK):
+        sl = slice(s0, s0 + _POINTS_PER_CHUNK)
+        p, n, o = pts_d[sl], nrm_d[sl], own_face[sl]
+        point, light, frame, window, near, far, corners = torch.ops.torchvec.shadow_beam_setup(
+            tri_d, emitter, p, n, o, MAX_LIGHT_HALF_ANGLE)
+        if point.shape[0] == 0:
+            continue
+        hits = bvh.query_batch(p[point], corners, near, far, axes=frame[:, 2].contiguous())
+        dirs, offsets, pbeam, face, prov, pieces, piece_beam = torch.ops.torchvec.shadow_beam_polygons(
+            tri_d, emitter, p, n, o, point, light, frame, window, near, hits.offsets, hits.indices)
+        out["point"].append(point + s0)
+        out["light"].append(light)
+        out["frame"].append(frame)
+        out["window"].append(window)
+        out["near"].append(near)
+        out["dirs"].append(dirs)
+        out["offsets"].append(offsets[1:] + num_verts)
+        out["pbeam"].append(pbeam + num_beams)
+        out["face"].append(face)
+        out["prov"].append(_shift_pieces(prov, num_pieces))
+        out["pieces"].append(pieces)
+        out["piece_beam"].append(piece_beam + num_beams)
+        num_beams += point.shape[0]
+        num_pieces += pieces.shape[0]
+        num_verts += dirs.shape[0]
+    if num_beams == 0:
+        return None
+    cat = {k: torch.cat(v) for k, v in out.items()}
+    cat["offsets"] = torch.cat([torch.zeros(1, dtype=torch.int64), cat["offsets"]])
+    return cat
+
+
+def _piece_directions(tri, pts, t) -> torch.Tensor:
+    """``[Q, 3, 3]`` direction from the beam's point to each piece vertex (differentiable)."""
+    pieces, beam = t["pieces"], t["piece_beam"]
+    p = pts[t["point"][beam]].unsqueeze(1)
+    face = pieces[:, 0:1].expand(-1, 3)
+    a, b = pieces[:, 1::2], pieces[:, 2::2]
+    da = tri[face, a] - p
+    db = tri[face, b] - p
+    axis = t["frame"][beam, 2].unsqueeze(1)
+    za, zb = (da * axis).sum(-1), (db * axis).sum(-1)
+    corner = a == b
+    # Safe where(): the unselected branch must stay finite or its zero gradient turns NaN.
+    num = torch.where(corner, torch.zeros_like(za), t["near"][beam].unsqueeze(1) - za)
+    den = torch.where(corner, torch.ones_like(za), zb - za)
+    return da + (num / den).unsqueeze(-1) * (db - da)
+
+
+def _window_directions(t) -> torch.Tensor:
+    """``[B, 4, 3]`` constant directions of the window corners (CCW from the point)."""
+    frame, win = t["frame"], t["window"]
+    cx, cy, hx, hy = win.unbind(1)
+    sx = torch.tensor([-1.0, 1.0, 1.0, -1.0], dtype=torch.float64)
+    sy = torch.tensor([-1.0, -1.0, 1.0, 1.0], dtype=torch.float64)
+    x = cx[:, None] + sx * hx[:, None]
+    y = cy[:, None] + sy * hy[:, None]
+    return frame[:, None, 2] + x[..., None] * frame[:, None, 0] + y[..., None] * frame[:, None, 1]
+
+
+def _plane_normals(typ, a, b, vbeam, piece_dirs, win_dirs, tri, pts, t) -> torch.Tensor:
+    """Normals ``[M, 3]`` of the planes through the point that line records name (NaN if unknown)."""
+    out = torch.full((typ.shape[0], 3), math.nan, dtype=torch.float64)
+    m = typ == TRIANGLE_EDGE
+    if m.any():
+        q, e = a[m], b[m]
+        out = out.index_put((m.nonzero().squeeze(1),),
+                            torch.linalg.cross(piece_dirs[q, e], piece_dirs[q, (e + 1) % 3], dim=-1))
+    m = typ == WINDOW_EDGE
+    if m.any():
+        vb, w = vbeam[m], a[m]
+        out = out.index_put((m.nonzero().squeeze(1),),
+                            torch.linalg.cross(win_dirs[vb, w], win_dirs[vb, (w + 1) % 4], dim=-1))
+    m = typ == PENETRATION
+    if m.any():
+        p = pts[t["point"][vbeam[m]]]
+        fq, fr = t["pieces"][a[m], 0], t["pieces"][b[m], 0]
+
+        def plane(f):
+            v = tri[f]
+            n = torch.linalg.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0], dim=-1)
+            return n, (n * (p - v[:, 0])).sum(-1, keepdim=True)
+
+        nq, sq = plane(fq)
+        nr, sr = plane(fr)
+        out = out.index_put((m.nonzero().squeeze(1),), sr * nq - sq * nr)
+    return out
+
+
+def _rebuild(prov, vbeam, piece_dirs, win_dirs, tri, pts, t, keep=None) -> torch.Tensor:
+    """Vertex directions ``[V, 3]`` from provenance (rows outside ``keep`` are left zero)."""
+    out = torch.zeros(prov.shape[0], 3, dtype=torch.float64)
+    kind = prov[:, 0]
+    sel = torch.ones_like(kind, dtype=torch.bool) if keep is None else keep
+    m = sel & (kind == TRIANGLE_VERTEX)
+    if m.any():
+        out = out.index_put((m.nonzero().squeeze(1),), piece_dirs[prov[m, 1], prov[m, 2]])
+    m = sel & (kind == WINDOW_CORNER)
+    if m.any():
+        out = out.index_put((m.nonzero().squeeze(1),), win_dirs[vbeam[m], prov[m, 1]])
+    m = sel & (kind == CROSSING)
+    if m.any():
+        rows, vb = prov[m], vbeam[m]
+        ma = _plane_normals(rows[:, 1], rows[:, 2], rows[:, 3], vb, piece_dirs, win_dirs, tri, pts, t)
+        mb = _plane_normals(rows[:, 4], rows[:, 5], rows[:, 6], vb, piece_dirs, win_dirs, tri, pts, t)
+        d = torch.linalg.cross(ma, mb, dim=-1)
+        sign = torch.where((d.detach() * t["frame"][vb, 2]).sum(-1) < 0, -1.0, 1.0).to(torch.float64)
+        out = out.index_put((m.nonzero().squeeze(1),), d * sign.unsqueeze(1))
+    return out
+
+
+def _unit(d: torch.Tensor) -> torch.Tensor:
+    return d / torch.linalg.vector_norm(d, dim=-1, keepdim=True).clamp_min(1e-300)
+
+
+def _directions(tri, pts, t) -> torch.Tensor:
+    """Rebuilt, checked, unit directions ``[V, 3]`` of the engine's polygon vertices."""
+    prov = t["prov"]
+    counts = t["offsets"][1:] - t["offsets"][:-1]
+    vbeam = torch.repeat_interleave(t["pbeam"], counts)
+    piece_dirs = _piece_directions(tri, pts, t)
+    win_dirs = _window_directions(t)
+    rebuilt = _unit(_rebuild(prov, vbeam, piece_dirs, win_dirs, tri, pts, t))
+    engine = _unit(t["dirs"])
+    half = t["window"][vbeam, 2:].amax(1)
+    tol = _REBUILD_TOLERANCE * half.clamp_min(1e-3)
+    err = (rebuilt.detach() - engine).abs().amax(1)
+    suspect = ~(err <= tol)  # NaN is suspect too
+    if not bool(suspect.any()):
+        return rebuilt
+    # Correct but ill-conditioned crossings still lie on both named planes: no warning.
+    rows = suspect.nonzero().squeeze(1)
+    with torch.no_grad():
+        pr, vb = prov[rows], vbeam[rows]
+        on_planes = pr[:, 0] == CROSSING
+        for col in (1, 4):
+            m = _unit(_plane_normals(pr[:, col], pr[:, col + 1], pr[:, col + 2], vb, piece_dirs, win_dirs, tri, pts, t))
+            on_planes &= (m * engine[rows]).sum(-1).abs() <= tol[rows]
+    if not bool(on_planes.all()):
+        warnings.warn(
+            f"{int((~on_planes).sum())} of {prov.shape[0]} light-polygon vertices do not lie on the planes their "
+            "provenance names; using the engine's directions there, without gradient",
+            ProvenanceMismatchWarning, stacklevel=3)
+    # Rebuild without the suspect rows (their non-finite values must not reach backward).
+    good = _unit(_rebuild(prov, vbeam, piece_dirs, win_dirs, tri, pts, t, keep=~suspect) + suspect.unsqueeze(1))
+    return torch.where(suspect.unsqueeze(1), engine, good)
+
+
+def _clip_to_horizon(dirs, offsets, side):
+    """Sutherland-Hodgman of ragged spherical polygons against ``side >= 0`` (``side`` linear
+    in the direction): the crossing on the great arc a->b is ``(s_b a - s_a b) / (s_b - s_a)``,
+    exact whatever the vertex lengths. Same algorithm as torchvec.shading.polygon_irradiance."""
+    n = dirs.shape[0]
+    if n == 0 or not bool((side < 0).any()):
+        return dirs, offsets
+    counts = offsets[1:] - offsets[:-1]
+    nxt = torch.arange(1, n + 1)
+    nxt[offsets[1:] - 1] = offsets[:-1]
+    sa, sb = side, side[nxt]
+    inside = sa >= 0
+    crosses = ((sa > 0) & (sb < 0)) | ((sa < 0) & (sb > 0))
+    emit = inside.long() + crosses.long()
+    end = torch.cumsum(emit, 0)
+    pos = end - emit
+    keep = inside.nonzero().squeeze(1)
+    cut = crosses.nonzero().squeeze(1)
+    ca, cb = dirs[cut], dirs[nxt[cut]]
+    za, zb = sa[cut].unsqueeze(1), sb[cut].unsqueeze(1)
+    hit = (zb * ca - za * cb) / (zb - za)
+    slots = torch.cat([pos[keep], pos[cut] + inside[cut].long()])
+    out = dirs.new_zeros((keep.shape[0] + cut.shape[0], 3)).index_copy(0, slots, torch.cat([dirs[keep], hit]))
+    del counts
+    return out, torch.cat([end.new_zeros(1), end])[offsets]
+
+
+def visible_light_polygons(triangles, emitter, points, normals, own_face, bvh=None) -> LightPolygons:
+    """Visible parts of the area lights' front faces from each shading point (paper §5.2).
+
+    Args:
+        triangles: float ``[F, 3, 3]``, world space, ALL scene triangles (meshes and light
+            faces); differentiable (float64 recommended for gradients).
+        emitter: int64 ``[F]``, the light index of each emitting face, -1 for others.
+        points: float ``[S, 3]`` shading points, differentiable.
+        normals: float ``[S, 3]`` unit shading normals (the side being shaded), differentiable.
+        own_face: int64 ``[S]``, the face each point lies on (left out of its beams), or -1.
+        bvh: optional ``torchvec.SceneBVH`` built over ``triangles`` (detached); built here
+            when None. Reuse one (``refit`` when vertices move) to save the build.
+
+    Returns:
+        :class:`LightPolygons` (float64). Only front faces of emitters (as seen from the point)
+        give polygons; a face may give several convex pieces.
+
+    Raises:
+        TypeError: wrong tensor types or dtypes, ``bvh`` not a SceneBVH.
+        ValueError: wrong shapes, NaN/inf, non-unit normals, ``emitter``/``own_face`` values
+            out of range, ``bvh`` over another number of triangles, or a light subtending
+            more than ``MAX_LIGHT_HALF_ANGLE`` around its beam axis (the message names the
+            point and the light).
+
+    Example:
+        >>> light = torch.tensor([[[-1., -1., 2.], [-1., 1., 2.], [1., 1., 2.]],
+        ...                       [[-1., -1., 2.], [1., 1., 2.], [1., -1., 2.]]])  # faces down
+        >>> lp = visible_light_polygons(light, torch.tensor([0, 0]), torch.zeros(1, 3),
+        ...                             torch.tensor([[0., 0., 1.]]), torch.tensor([-1]))
+        >>> len(lp) >= 2
+        True
+    """
+    tri, emitter, pts, nrm, own_face = _validate(triangles, emitter, points, normals, own_face, bvh)
+    if pts.shape[0] == 0 or not bool((emitter >= 0).any()):
+        return _empty()
+    tri_d = tri.detach().contiguous()
+    if bvh is None:
+        bvh = SceneBVH(tri_d)
+    t = _run_engine(tri_d, emitter, pts.detach().contiguous(), nrm.detach().contiguous(), own_face, bvh)
+    if t is None or t["pbeam"].shape[0] == 0:
+        return _empty()
+    dirs = _directions(tri, pts, t)
+    offsets = t["offsets"]
+    counts = offsets[1:] - offsets[:-1]
+    point = t["point"][t["pbeam"]]
+    vpoint = torch.repeat_interleave(point, counts)
+    dirs, offsets = _clip_to_horizon(dirs, offsets, (dirs * nrm[vpoint]).sum(-1))
+    counts = offsets[1:] - offsets[:-1]
+    keep = counts >= 3
+    face = t["face"]
+    if not bool(keep.all()):
+        vkeep = torch.repeat_interleave(keep, counts)
+        dirs = dirs[vkeep]
+        counts, point, face = counts[keep], point[keep], face[keep]
+        offsets = torch.cat([torch.zeros(1, dtype=torch.int64), torch.cumsum(counts, 0)])
+    return LightPolygons(_unit(dirs), offsets, point, face, emitter[face])
