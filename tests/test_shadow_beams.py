@@ -242,6 +242,70 @@ def test_random_scene_against_raycast(seed):
         assert abs(float(e[0]) - ref) < 1e-3 * max(ref, 0.05) + 2e-4, (k, float(e[0]), ref)
 
 
+def test_occluder_crossing_the_near_plane():
+    # A tilted plane passing below the point's height behind it and above it in front, so
+    # the beam clips it at the near plane; it hides part of the light.
+    light = quad(-1, 1, -1, 1, 2.0)
+    occ = torch.tensor([[[-3.0, -3.0, -0.5], [3.0, -3.0, -0.5], [0.0, 0.6, 0.9]]], dtype=F64)
+    tris = torch.cat([light, occ])
+    for point in ([0.0, 0.0, 0.0], [0.3, -0.2, 0.0], [-0.5, 0.4, 0.05]):
+        _, e = run(tris, [0, 0, -1], point, UP)
+        ref = raycast_form_factor(tris.numpy(), [0, 1], np.array(point), np.array(UP), n=300)
+        assert 0.0 < ref and abs(float(e[0]) - ref) < 3e-4, (point, float(e[0]), ref)
+
+
+# Two occluders penetrating each other, and a third penetrating the light (its cut is a
+# PENETRATION line on the light's visible polygons).
+PENETRATING = [[-0.7, -0.3, 1.0], [0.4, -0.5, 1.1], [0.1, 0.6, 0.9],
+               [-0.2, 0.1, 1.5], [0.6, 0.2, 0.7], [0.0, 0.9, 1.2],
+               [0.3, -0.8, 1.6], [0.9, -0.6, 2.4], [0.6, -0.1, 1.8]]
+
+
+def test_penetrating_occluders():
+    tris = torch.cat([quad(-1, 1, -1, 1, 2.0), torch.tensor(PENETRATING, dtype=F64).reshape(3, 3, 3)])
+    point = np.array([0.1, 0.05, 0.0])
+    _, e = run(tris, [0, 0, -1, -1, -1], point, UP)
+    ref = raycast_form_factor(tris.numpy(), [0, 1], point, np.array(UP), n=300)
+    assert abs(float(e[0]) - ref) < 3e-4
+
+
+def test_independent_of_thread_count():
+    tris = torch.cat([quad(-1, 1, -1, 1, 2.0), box(-0.3, 0.3, -0.2, 0.4, 0.5, 0.9),
+                      torch.tensor(PENETRATING, dtype=F64).reshape(3, 3, 3)])
+    emitter = torch.tensor([0, 0] + [-1] * 15)
+    rng = np.random.default_rng(5)
+    pts = torch.tensor(np.c_[rng.uniform(-1.5, 1.5, (300, 2)), np.zeros(300)], dtype=F64)
+    nrm = torch.tensor([UP], dtype=F64).expand(300, 3).contiguous()
+    own = torch.full((300,), -1)
+    threads = torch.get_num_threads()
+    try:
+        torch.set_num_threads(1)
+        a = visible_light_polygons(tris, emitter, pts, nrm, own)
+        torch.set_num_threads(2)
+        b = visible_light_polygons(tris, emitter, pts, nrm, own)
+    finally:
+        torch.set_num_threads(threads)
+    assert torch.equal(a.offsets, b.offsets) and torch.equal(a.face, b.face) and torch.equal(a.point, b.point)
+    assert torch.equal(a.directions, b.directions)
+
+
+def test_wrong_provenance_falls_back_to_the_engine_with_a_warning():
+    import torchvec.shadow_beams as sb
+
+    tris = torch.cat([quad(-1, 1, -1, 1, 2.0), torch.tensor(PENETRATING, dtype=F64).reshape(3, 3, 3)])
+    em, own = torch.tensor([0, 0, -1, -1, -1]), torch.tensor([-1])
+    pts, nrm = torch.tensor([[0.1, 0.05, 0.0]], dtype=F64), torch.tensor([UP], dtype=F64)
+    t = sb._run_engine(tris, em, pts, nrm, own, SceneBVH(tris))
+    prov = t["prov"]
+    assert bool(((prov[:, 0] == 2) & ((prov[:, 1] == 2) | (prov[:, 4] == 2))).any())  # a PENETRATION line
+    good = sb._directions(tris, pts, t)
+    k = int((t["prov"][:, 0] == 0).nonzero()[0])
+    t["prov"][k, 2] = (t["prov"][k, 2] + 1) % 3  # another corner of the same piece
+    with pytest.warns(sb.ProvenanceMismatchWarning, match="1 of"):
+        bad = sb._directions(tris, pts, t)
+    assert torch.allclose(bad, good, atol=1e-8) and torch.isfinite(bad).all()
+
+
 def test_bvh_argument_matches_internal():
     tris = torch.cat([quad(-1, 1, -1, 1, 2.0), box(-0.2, 0.2, -0.2, 0.2, 0.8, 1.0)])
     emitter = torch.tensor([0, 0] + [-1] * 12)
@@ -273,13 +337,11 @@ SQUARE_LIGHT = ([[-1.0, -1, 2], [1.0, -1, 2], [1.0, 1, 2], [-1.0, 1, 2]], [[0, 2
 
 
 def test_gradcheck_occluded():
-    occ = [[-0.7, -0.3, 1.0], [0.4, -0.5, 1.1], [0.1, 0.6, 0.9],
-           [-0.2, 0.1, 1.5], [0.6, 0.2, 0.7], [0.0, 0.9, 1.2]]  # a penetrating pair
-    verts = torch.tensor(SQUARE_LIGHT[0] + occ, dtype=F64, requires_grad=True)
-    faces = SQUARE_LIGHT[1] + [[4, 5, 6], [7, 8, 9]]
+    verts = torch.tensor(SQUARE_LIGHT[0] + PENETRATING, dtype=F64, requires_grad=True)
+    faces = SQUARE_LIGHT[1] + [[4, 5, 6], [7, 8, 9], [10, 11, 12]]
     pts = torch.tensor([[0.1, 0.05, 0.0], [-0.3, 0.2, 0.1]], dtype=F64, requires_grad=True)
     nraw = torch.tensor([[0.1, 0.2, 1.0], [0.0, -0.3, 1.0]], dtype=F64, requires_grad=True)
-    f = _scalar(faces, [0, 0, -1, -1], [-1, -1])
+    f = _scalar(faces, [0, 0, -1, -1, -1], [-1, -1])
     assert torch.autograd.gradcheck(f, (verts, pts, nraw), eps=1e-6, atol=1e-6)
 
 

@@ -16,9 +16,11 @@ Beams (what the C++ stage does, details in ``csrc/core/shadow_beams.h``):
     the horizon ``n . d > 0``. The beam's axis is the normalised mean of the unit directions
     to the front faces' vertices; every such direction must lie within
     ``MAX_LIGHT_HALF_ANGLE`` of the axis, else ``ValueError`` (a point almost touching a
-    large light: split the light into smaller faces). The window is the bounding box of the
-    light's projection; candidates come from the scene BVH's frustum query with a near plane
-    at ``1e-4`` of the distance to the light's nearest vertex. The point's own face and every
+    large light: split the light into smaller faces). The engine's window is the convex
+    hull of the light's projection, slightly enlarged (occluders outside the light's
+    outline are clipped away at once); candidates come from the scene BVH's frustum query
+    over its bounding box, with a near plane at ``1e-4`` of the distance to the light's
+    nearest vertex. The point's own face and every
     face whose plane passes through the point (seen edge-on, e.g. coplanar neighbours of the
     own face) are left out; faces crossing the near plane are clipped in 3D into pieces.
     Each front face of the beam's light has its own label; every other face (occluders,
@@ -31,7 +33,9 @@ Provenance encoding (the one place it is documented; ``csrc/core/shadow_beams.h`
     * beams ``[B]``: shading point, light, frame ``[B, 3, 3]`` (rows ``u, v, a``, float64,
       constant), window ``[B, 4]`` ``(cx, cy, hx, hy)`` (float64, constant: image point
       ``(x, y)`` of the engine's ``[-1, 1]^2`` is the direction
-      ``a + (cx + x hx) u + (cy + y hy) v``), near ``[B]`` (float64, constant).
+      ``a + (cx + x hx) u + (cy + y hy) v``), hull ``[B, 16, 2]`` and hull_size ``[B]``
+      (the engine's window: the enlarged convex hull of the light's projection, corners
+      ``(x, y)``, slots past hull_size repeat the last), near ``[B]`` (float64, constant).
     * pieces ``[Q, 7]`` = ``(face, a0, b0, a1, b1, a2, b2)`` and ``piece_beam [Q]``: the
       triangles given to the engine. Piece vertex ``j`` is corner ``a_j`` of ``face`` when
       ``a_j == b_j``, else the point where the face's edge ``a_j -> b_j`` crosses the near
@@ -46,7 +50,8 @@ Provenance encoding (the one place it is documented; ``csrc/core/shadow_beams.h`
       - ``CROSSING``: the direction ``m_A x m_B`` of the two lines' planes, signed to point
         along the beam axis, where a line's plane normal ``m`` is:
         ``TRIANGLE_EDGE (q, e)``: ``d_e x d_{e+1}`` of piece ``q``'s vertex directions;
-        ``WINDOW_EDGE (w)``: ``D_w x D_{w+1}`` of the window corner directions (constant);
+        ``WINDOW_EDGE (w)``: ``D_w x D_{w+1}`` of the window corner directions (constant,
+        ``w + 1`` taken modulo hull_size);
         ``PENETRATION (q, r)``: the plane through ``p`` and the line where the planes of
         the faces of pieces ``q`` and ``r`` meet: ``s_r n_q - s_q n_r`` with face normals
         ``n`` and ``s = n . (p - v0)``.
@@ -88,9 +93,11 @@ MAX_LIGHT_HALF_ANGLE = math.radians(80.0)
 _POINTS_PER_CHUNK = 4096
 # Unit normals are accepted within this relative error.
 _UNIT_TOLERANCE = 1e-6
-# A rebuilt direction may differ from the engine's fixed-point one by its rounding: a few
-# 2^-30 of the window, i.e. of its half-size in tangent units; this allows far more.
-_REBUILD_TOLERANCE = 1e-6
+# Largest difference between a rebuilt unit direction and the engine's, relative to the
+# window's half-size in tangent units. The engine's vertices are rounded to 2^-30 of the
+# window, but crossings of nearly parallel lines are rounded far worse (up to ~7e-6 seen
+# under the spot cow); a vertex rebuilt from wrong provenance is off by O(1).
+_REBUILD_TOLERANCE = 1e-5
 
 
 class ProvenanceMismatchWarning(RuntimeWarning):
@@ -186,23 +193,25 @@ def _shift_pieces(prov: torch.Tensor, pieces_before: int) -> torch.Tensor:
 
 def _run_engine(tri_d, emitter, pts_d, nrm_d, own_face, bvh):
     """The C++ stages over chunks of points; returns the concatenated tables."""
-    out = {k: [] for k in ("point", "light", "frame", "window", "near", "dirs", "offsets", "pbeam", "face", "prov",
+    out = {k: [] for k in ("point", "light", "frame", "window", "hull", "hull_size", "near", "dirs", "offsets", "pbeam", "face", "prov",
                            "pieces", "piece_beam")}
     num_beams = num_pieces = num_verts = 0
     for s0 in range(0, pts_d.shape[0], _POINTS_PER_CHUNK):
         sl = slice(s0, s0 + _POINTS_PER_CHUNK)
         p, n, o = pts_d[sl], nrm_d[sl], own_face[sl]
-        point, light, frame, window, near, far, corners = torch.ops.torchvec.shadow_beam_setup(
+        point, light, frame, window, hull, hull_size, near, far, corners = torch.ops.torchvec.shadow_beam_setup(
             tri_d, emitter, p, n, o, MAX_LIGHT_HALF_ANGLE)
         if point.shape[0] == 0:
             continue
         hits = bvh.query_batch(p[point], corners, near, far, axes=frame[:, 2].contiguous())
         dirs, offsets, pbeam, face, prov, pieces, piece_beam = torch.ops.torchvec.shadow_beam_polygons(
-            tri_d, emitter, p, n, o, point, light, frame, window, near, hits.offsets, hits.indices)
+            tri_d, emitter, p, n, o, point, light, frame, window, hull, hull_size, near, hits.offsets, hits.indices)
         out["point"].append(point + s0)
         out["light"].append(light)
         out["frame"].append(frame)
         out["window"].append(window)
+        out["hull"].append(hull)
+        out["hull_size"].append(hull_size)
         out["near"].append(near)
         out["dirs"].append(dirs)
         out["offsets"].append(offsets[1:] + num_verts)
@@ -239,13 +248,11 @@ def _piece_directions(tri, pts, t) -> torch.Tensor:
 
 
 def _window_directions(t) -> torch.Tensor:
-    """``[B, 4, 3]`` constant directions of the window corners (CCW from the point)."""
-    frame, win = t["frame"], t["window"]
+    """``[B, K, 3]`` constant directions of the window corners (CCW from the point)."""
+    frame, win, hull = t["frame"], t["window"], t["hull"]
     cx, cy, hx, hy = win.unbind(1)
-    sx = torch.tensor([-1.0, 1.0, 1.0, -1.0], dtype=torch.float64)
-    sy = torch.tensor([-1.0, -1.0, 1.0, 1.0], dtype=torch.float64)
-    x = cx[:, None] + sx * hx[:, None]
-    y = cy[:, None] + sy * hy[:, None]
+    x = cx[:, None] + hull[..., 0] * hx[:, None]
+    y = cy[:, None] + hull[..., 1] * hy[:, None]
     return frame[:, None, 2] + x[..., None] * frame[:, None, 0] + y[..., None] * frame[:, None, 1]
 
 
@@ -261,7 +268,7 @@ def _plane_normals(typ, a, b, vbeam, piece_dirs, win_dirs, tri, pts, t) -> torch
     if m.any():
         vb, w = vbeam[m], a[m]
         out = out.index_put((m.nonzero().squeeze(1),),
-                            torch.linalg.cross(win_dirs[vb, w], win_dirs[vb, (w + 1) % 4], dim=-1))
+                            torch.linalg.cross(win_dirs[vb, w], win_dirs[vb, (w + 1) % t["hull_size"][vb]], dim=-1))
     m = typ == PENETRATION
     if m.any():
         p = pts[t["point"][vbeam[m]]]

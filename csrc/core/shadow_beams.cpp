@@ -24,7 +24,7 @@ constexpr double kEdgeOnRelative = 1e-9;
 // Projected pieces whose doubled area is below this fraction of their squared size are
 // segments (as in torchvec/projection.py): dropped.
 constexpr double kDegenerateRelArea = 1e-15;
-// Relative enlargement of the window around the light's projection.
+// Relative enlargement of the window (about its centroid) around the light's projection.
 constexpr double kWindowMargin = 1e-6;
 
 inline double dot3(const double* a, const double* b) { return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]; }
@@ -77,7 +77,49 @@ void image_basis(const double* a, double* u, double* v) {
 struct PointBeams {
   ShadowBeams beams;
   std::string error;
+  std::vector<double> scratch;
 };
+
+// Counter-clockwise convex hull (Andrew's monotone chain, collinear points dropped) of the
+// points xy [n][2] into hull [k][2]; returns k, or 0 when k would exceed kMaxWindowHull
+// (then the caller's bounding box is used instead) or the points are collinear.
+int convex_hull(const std::vector<double>& xy, double* hull) {
+  const std::size_t n = xy.size() / 2;
+  std::vector<std::pair<double, double>> p(n);
+  for (std::size_t i = 0; i < n; ++i) p[i] = {xy[2 * i], xy[2 * i + 1]};
+  std::sort(p.begin(), p.end());
+  p.erase(std::unique(p.begin(), p.end()), p.end());
+  if (p.size() < 3) return 0;
+  auto turn = [](const std::pair<double, double>& o, const std::pair<double, double>& a,
+                 const std::pair<double, double>& b) {
+    return (a.first - o.first) * (b.second - o.second) - (a.second - o.second) * (b.first - o.first);
+  };
+  std::vector<std::pair<double, double>> h(2 * p.size());
+  std::size_t k = 0;
+  for (std::size_t i = 0; i < p.size(); ++i) {
+    while (k >= 2 && turn(h[k - 2], h[k - 1], p[i]) <= 0) --k;
+    h[k++] = p[i];
+  }
+  for (std::size_t i = p.size() - 1, t = k + 1; i-- > 0;) {
+    while (k >= t && turn(h[k - 2], h[k - 1], p[i]) <= 0) --k;
+    h[k++] = p[i];
+  }
+  k -= 1;  // the last point repeats the first
+  if (k < 3) return 0;
+  if (k > std::size_t(kMaxWindowHull)) {
+    // Too many corners: the bounding box (counter-clockwise) encloses them all.
+    double x0 = h[0].first, x1 = x0, y0 = h[0].second, y1 = y0;
+    for (std::size_t i = 1; i < k; ++i) {
+      x0 = std::min(x0, h[i].first), x1 = std::max(x1, h[i].first);
+      y0 = std::min(y0, h[i].second), y1 = std::max(y1, h[i].second);
+    }
+    const double box[8] = {x0, y0, x1, y0, x1, y1, x0, y1};
+    std::copy(box, box + 8, hull);
+    return 4;
+  }
+  for (std::size_t i = 0; i < k; ++i) hull[2 * i] = h[i].first, hull[2 * i + 1] = h[i].second;
+  return int(k);
+}
 
 void setup_point(const ShadowInputs& in, const std::vector<std::vector<std::int64_t>>& by_light, std::int64_t s,
                  double cos_max, PointBeams& res) {
@@ -118,18 +160,32 @@ void setup_point(const ShadowInputs& in, const std::vector<std::vector<std::int6
     }
     double u[3], v[3];
     image_basis(a, u, v);
-    double x0 = std::numeric_limits<double>::infinity(), x1 = -x0, y0 = x0, y1 = -x0, z0 = x0, z1 = 0.0;
+    std::vector<double>& xy = res.scratch;
+    xy.clear();
+    double z0 = std::numeric_limits<double>::infinity(), z1 = 0.0;
     for (std::size_t k = 0; k < m; ++k) {
       const double* d = &dirs[3 * k];
       const double z = dot3(a, d);
-      const double x = dot3(u, d) / z, y = dot3(v, d) / z;
-      x0 = std::min(x0, x), x1 = std::max(x1, x), y0 = std::min(y0, y), y1 = std::max(y1, y);
+      xy.push_back(dot3(u, d) / z);
+      xy.push_back(dot3(v, d) / z);
       z0 = std::min(z0, z), z1 = std::max(z1, z);
     }
-    double hx = 0.5 * (x1 - x0), hy = 0.5 * (y1 - y0);
-    const double margin = kWindowMargin * std::max(hx, hy);
-    if (!(margin > 0.0)) continue;  // the light's projection is a point: nothing to see
-    hx += margin, hy += margin;
+    double hull[2 * kMaxWindowHull];
+    int k = convex_hull(xy, hull);
+    if (k < 3) continue;  // the light's projection has no area: nothing to see
+    // Enlarge about the centroid so that the light's own edges lie strictly inside.
+    double gx = 0.0, gy = 0.0;
+    for (int w = 0; w < k; ++w) gx += hull[2 * w], gy += hull[2 * w + 1];
+    gx /= k, gy /= k;
+    double x0 = std::numeric_limits<double>::infinity(), x1 = -x0, y0 = x0, y1 = -x0;
+    for (int w = 0; w < k; ++w) {
+      hull[2 * w] = gx + (1.0 + kWindowMargin) * (hull[2 * w] - gx);
+      hull[2 * w + 1] = gy + (1.0 + kWindowMargin) * (hull[2 * w + 1] - gy);
+      x0 = std::min(x0, hull[2 * w]), x1 = std::max(x1, hull[2 * w]);
+      y0 = std::min(y0, hull[2 * w + 1]), y1 = std::max(y1, hull[2 * w + 1]);
+    }
+    const double hx = 0.5 * (x1 - x0), hy = 0.5 * (y1 - y0);
+    if (!(hx > 0.0 && hy > 0.0)) continue;
     const double cx = 0.5 * (x0 + x1), cy = 0.5 * (y0 + y1);
     ShadowBeams& b = res.beams;
     b.point.push_back(s);
@@ -139,6 +195,12 @@ void setup_point(const ShadowInputs& in, const std::vector<std::vector<std::int6
     b.frame.insert(b.frame.end(), a, a + 3);
     const double win[4] = {cx, cy, hx, hy};
     b.window.insert(b.window.end(), win, win + 4);
+    for (int w = 0; w < kMaxWindowHull; ++w) {
+      const int c = std::min(w, k - 1);  // unused slots repeat the last corner
+      b.hull.push_back(std::clamp((hull[2 * c] - cx) / hx, -1.0, 1.0));
+      b.hull.push_back(std::clamp((hull[2 * c + 1] - cy) / hy, -1.0, 1.0));
+    }
+    b.hull_size.push_back(k);
     b.near.push_back(kNearFraction * z0);
     b.far.push_back(z1 * (1.0 + 1e-6));
     const double cu[4] = {-1.0, 1.0, 1.0, -1.0}, cv[4] = {-1.0, -1.0, 1.0, 1.0};
@@ -172,6 +234,7 @@ void run_beam(const ShadowInputs& in, const ShadowBeams& beams, std::int64_t bi,
   thread_local std::vector<std::int64_t> labels;
   thread_local std::vector<Piece> pieces;
   thread_local std::vector<std::int32_t> out_id;
+  thread_local std::vector<std::int64_t> order;
   tri.clear(), labels.clear(), pieces.clear();
   const std::int64_t s = beams.point[bi], l = beams.light[bi];
   const double* p = in.points + 3 * s;
@@ -244,11 +307,19 @@ void run_beam(const ShadowInputs& in, const ShadowBeams& beams, std::int64_t bi,
   }
   const std::int64_t n = std::int64_t(labels.size());
   if (n == 0) return;
-  static const double window[8] = {-1.0, -1.0, 1.0, -1.0, 1.0, 1.0, -1.0, 1.0};
   VectorizeOptions opt;
   opt.split_penetrating = true;
-  engine.reset(window, 4, tri.data(), labels.data(), n, opt);
-  engine.insert_all();
+  engine.reset(&beams.hull[2 * kMaxWindowHull * bi], int(beams.hull_size[bi]), tri.data(), labels.data(), n, opt);
+  // Nearest first: the result does not depend on the order (paper §4), but the Visibility
+  // BVH's depth bounds then reject most of what lies behind (the light comes last).
+  order.resize(std::size_t(n));
+  for (std::int64_t i = 0; i < n; ++i) order[i] = i;
+  auto nearest = [&](std::int64_t i) { return std::min({tri[9 * i + 2], tri[9 * i + 5], tri[9 * i + 8]}); };
+  std::sort(order.begin(), order.end(), [&](std::int64_t x, std::int64_t y) {
+    const double dx = nearest(x), dy = nearest(y);
+    return dx < dy || (dx == dy && x < y);
+  });
+  for (const std::int64_t i : order) engine.insert(i);
 
   out_id.assign(std::size_t(n), -1);
   auto piece_id = [&](std::int64_t i) -> std::int64_t {
@@ -307,6 +378,8 @@ void setup_shadow_beams(const ShadowInputs& in, double max_half_angle, ShadowBea
     append(out.light, r.beams.light);
     append(out.frame, r.beams.frame);
     append(out.window, r.beams.window);
+    append(out.hull, r.beams.hull);
+    append(out.hull_size, r.beams.hull_size);
     append(out.near, r.beams.near);
     append(out.far, r.beams.far);
     append(out.corners, r.beams.corners);

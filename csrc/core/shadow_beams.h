@@ -9,8 +9,12 @@
 //      light's front faces; u, v orthonormal with u x v = -a, so that counter-clockwise in
 //      the image plane (x right, y up, looking along a) is counter-clockwise as seen from
 //      the point. Image plane at distance 1: a direction d maps to (u.d, v.d) / (a.d).
-//      Window: bounding box of the projected front-face vertices, enlarged by a relative
-//      1e-6, mapped to the engine's [-1, 1]^2 by X = cx + x hx, Y = cy + y hy.
+//      Window: the convex hull of the projected front-face vertices (at most
+//      kMaxWindowHull corners, else its bounding box), enlarged by a relative 1e-6 about
+//      its centroid so that the light's own edges lie strictly inside, and mapped to the
+//      engine's [-1, 1]^2 by X = cx + x hx, Y = cy + y hy (its bounding box becomes
+//      [-1, 1]^2). Occluders outside the light's outline are clipped away at once.
+//      The frustum query uses the bounding box (4 corners for every beam of a batch).
 //      near = kNearFraction * (nearest front-face vertex along a), far = farthest one
 //      (times 1 + 1e-6): the frustum for the scene BVH.
 //   2. shadow_beam_polygons: per beam, the candidate faces (BVH hits) minus the point's
@@ -40,6 +44,9 @@ namespace tv {
 // 1e-4 keeps depth ties resolved to ~1e-5 of the light's distance.
 constexpr double kNearFraction = 1e-4;
 
+// Most corners of a beam's window (the hull of the light's projection).
+constexpr int kMaxWindowHull = 16;
+
 // Scene and shading points, row-major float64 / int64.
 struct ShadowInputs {
   const double* triangles = nullptr;     // [F][3][3] world space
@@ -57,6 +64,9 @@ struct ShadowBeams {
   std::vector<std::int64_t> light;  // [B] light index
   std::vector<double> frame;        // [B][3][3] rows u, v, a (world space)
   std::vector<double> window;       // [B][4] cx, cy, hx, hy (image plane at distance 1)
+  std::vector<double> hull;         // [B][kMaxWindowHull][2] engine window corners (CCW, in [-1, 1]^2;
+                                    //   slots past hull_size repeat the last corner)
+  std::vector<std::int64_t> hull_size;  // [B] corners used, 3..kMaxWindowHull
   std::vector<double> near, far;    // [B] distances along a
   std::vector<double> corners;      // [B][4][3] world-space window corners p + a + X u + Y v, CCW from p
   std::int64_t count() const { return std::int64_t(point.size()); }

@@ -45,7 +45,8 @@ tv::ShadowInputs shadow_inputs(const at::Tensor& triangles, const at::Tensor& em
 
 }  // namespace
 
-std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor> shadow_beam_setup(
+std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor>
+shadow_beam_setup(
     const at::Tensor& triangles, const at::Tensor& emitter, const at::Tensor& points, const at::Tensor& normals,
     const at::Tensor& own_face, double max_half_angle) {
   const tv::ShadowInputs in = shadow_inputs(triangles, emitter, points, normals, own_face);
@@ -58,6 +59,8 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tenso
   const std::int64_t n = b.count();
   return {vector_to_tensor(b.point, {n}, at::kLong),        vector_to_tensor(b.light, {n}, at::kLong),
           vector_to_tensor(b.frame, {n, 3, 3}, at::kDouble), vector_to_tensor(b.window, {n, 4}, at::kDouble),
+          vector_to_tensor(b.hull, {n, tv::kMaxWindowHull, 2}, at::kDouble),
+          vector_to_tensor(b.hull_size, {n}, at::kLong),
           vector_to_tensor(b.near, {n}, at::kDouble),        vector_to_tensor(b.far, {n}, at::kDouble),
           vector_to_tensor(b.corners, {n, 4, 3}, at::kDouble)};
 }
@@ -65,12 +68,15 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tenso
 std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor> shadow_beam_polygons(
     const at::Tensor& triangles, const at::Tensor& emitter, const at::Tensor& points, const at::Tensor& normals,
     const at::Tensor& own_face, const at::Tensor& beam_point, const at::Tensor& beam_light, const at::Tensor& frame,
-    const at::Tensor& window, const at::Tensor& near, const at::Tensor& hit_offsets, const at::Tensor& hit_indices) {
+    const at::Tensor& window, const at::Tensor& hull, const at::Tensor& hull_size, const at::Tensor& near,
+    const at::Tensor& hit_offsets, const at::Tensor& hit_indices) {
   const tv::ShadowInputs in = shadow_inputs(triangles, emitter, points, normals, own_face);
   check_cpu_contiguous(beam_point, at::kLong, "beam_point");
   check_cpu_contiguous(beam_light, at::kLong, "beam_light");
   check_cpu_contiguous(frame, at::kDouble, "frame");
   check_cpu_contiguous(window, at::kDouble, "window");
+  check_cpu_contiguous(hull, at::kDouble, "hull");
+  check_cpu_contiguous(hull_size, at::kLong, "hull_size");
   check_cpu_contiguous(near, at::kDouble, "near");
   check_cpu_contiguous(hit_offsets, at::kLong, "hit_offsets");
   check_cpu_contiguous(hit_indices, at::kLong, "hit_indices");
@@ -81,7 +87,15 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tenso
                     "frame must have shape [", n, ", 3, 3]");
   TORCH_CHECK_VALUE(window.dim() == 2 && window.size(0) == n && window.size(1) == 4, "window must have shape [", n,
                     ", 4]");
+  TORCH_CHECK_VALUE(hull.dim() == 3 && hull.size(0) == n && hull.size(1) == tv::kMaxWindowHull && hull.size(2) == 2,
+                    "hull must have shape [", n, ", ", tv::kMaxWindowHull, ", 2]");
+  TORCH_CHECK_VALUE(hull_size.dim() == 1 && hull_size.size(0) == n, "hull_size must have shape [", n, "]");
   TORCH_CHECK_VALUE(near.dim() == 1 && near.size(0) == n, "near must have shape [", n, "]");
+  {
+    const std::int64_t* hs = hull_size.data_ptr<std::int64_t>();
+    for (std::int64_t b = 0; b < n; ++b)
+      TORCH_CHECK_VALUE(hs[b] >= 3 && hs[b] <= tv::kMaxWindowHull, "hull_size must be in [3, ", tv::kMaxWindowHull, "]");
+  }
   TORCH_CHECK_VALUE(hit_offsets.dim() == 1 && hit_offsets.size(0) == n + 1, "hit_offsets must have shape [", n + 1,
                     "]");
   const std::int64_t* ho = hit_offsets.data_ptr<std::int64_t>();
@@ -100,6 +114,8 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tenso
   beams.light.assign(bl, bl + n);
   beams.frame.assign(frame.data_ptr<double>(), frame.data_ptr<double>() + 9 * n);
   beams.window.assign(window.data_ptr<double>(), window.data_ptr<double>() + 4 * n);
+  beams.hull.assign(hull.data_ptr<double>(), hull.data_ptr<double>() + 2 * tv::kMaxWindowHull * n);
+  beams.hull_size.assign(hull_size.data_ptr<std::int64_t>(), hull_size.data_ptr<std::int64_t>() + n);
   beams.near.assign(near.data_ptr<double>(), near.data_ptr<double>() + n);
   tv::ShadowPolygons out;
   tv::shadow_beam_polygons(in, beams, ho, hi, out);
@@ -116,12 +132,12 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tenso
 TORCH_LIBRARY_FRAGMENT(torchvec, m) {
   m.def(
       "shadow_beam_setup(Tensor triangles, Tensor emitter, Tensor points, Tensor normals, Tensor own_face, "
-      "float max_half_angle) -> (Tensor point, Tensor light, Tensor frame, Tensor window, Tensor near, Tensor far, "
-      "Tensor corners)");
+      "float max_half_angle) -> (Tensor point, Tensor light, Tensor frame, Tensor window, Tensor hull, "
+      "Tensor hull_size, Tensor near, Tensor far, Tensor corners)");
   m.def(
       "shadow_beam_polygons(Tensor triangles, Tensor emitter, Tensor points, Tensor normals, Tensor own_face, "
-      "Tensor beam_point, Tensor beam_light, Tensor frame, Tensor window, Tensor near, Tensor hit_offsets, "
-      "Tensor hit_indices) -> (Tensor directions, Tensor offsets, Tensor beam, Tensor face, Tensor provenance, "
+      "Tensor beam_point, Tensor beam_light, Tensor frame, Tensor window, Tensor hull, Tensor hull_size, Tensor near, "
+      "Tensor hit_offsets, Tensor hit_indices) -> (Tensor directions, Tensor offsets, Tensor beam, Tensor face, Tensor provenance, "
       "Tensor pieces, Tensor piece_beam)");
 }
 
