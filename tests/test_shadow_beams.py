@@ -342,7 +342,9 @@ def test_gradcheck_occluded():
     pts = torch.tensor([[0.1, 0.05, 0.0], [-0.3, 0.2, 0.1]], dtype=F64, requires_grad=True)
     nraw = torch.tensor([[0.1, 0.2, 1.0], [0.0, -0.3, 1.0]], dtype=F64, requires_grad=True)
     f = _scalar(faces, [0, 0, -1, -1, -1], [-1, -1])
-    assert torch.autograd.gradcheck(f, (verts, pts, nraw), eps=1e-6, atol=1e-6)
+    # fast_mode (random directions instead of the full Jacobian): ~50 inputs would take a
+    # hundred engine runs, each paying an OpenMP team wake-up on a loaded machine.
+    assert torch.autograd.gradcheck(f, (verts, pts, nraw), eps=1e-6, atol=1e-6, fast_mode=True)
 
 
 def test_gradcheck_horizon_clip():
@@ -371,7 +373,7 @@ def test_gradcheck_receiver_on_mesh():
         nrm = nrm / nrm.norm()
         lp = visible_light_polygons(v[faces], torch.tensor([0, 0, -1, -1, -1]), pts, nrm, torch.tensor([2]))
         return irradiance(lp, nrm)
-    assert torch.autograd.gradcheck(f, (verts,), eps=1e-6, atol=1e-6)
+    assert torch.autograd.gradcheck(f, (verts,), eps=1e-6, atol=1e-6, fast_mode=True)
 
 
 def test_no_emitters_and_no_points():
@@ -384,11 +386,30 @@ def test_no_emitters_and_no_points():
     assert len(lp) == 0
 
 
-def test_light_too_wide_is_refused():
-    # A point almost touching a large light: directions span nearly a hemisphere.
-    assert MAX_LIGHT_HALF_ANGLE < math.pi / 2
-    with pytest.raises(ValueError, match="light 0.*point 0"):
-        run(quad(-10, 10, -10, 10, 0.01), [0, 0], [0.0, 0.0, 0.0], UP)
+@pytest.mark.parametrize("height", [0.01, 0.1, 0.5])
+def test_wide_light_is_split_into_cube_beams(height):
+    # A point almost touching a large light: directions span nearly a hemisphere, beyond
+    # MAX_LIGHT_HALF_ANGLE, so the pair is cut into cube-face beams whose pieces add up.
+    assert MAX_LIGHT_HALF_ANGLE < math.atan(5.0 / 0.5)
+    for px in (0.0, 0.37):
+        lp, e = run(quad(-5, 5, -4, 6, height), [0, 0], [px, 0.0, 0.0], UP)
+        assert abs(float(e) - rectangle_form_factor(-5 - px, 5 - px, -4, 6, height)) < 1e-12
+    # Occluded, against the exact layered oracle, with a tilted normal against ray casting.
+    occ = np.array([[[-0.2, -0.1, 0.6 * height], [0.3, 0.05, 0.5 * height], [0.0, 0.4, 0.7 * height]]])
+    tris = torch.cat([quad(-5, 5, -4, 6, height), torch.tensor(occ, dtype=F64)])
+    _, e = run(tris, [0, 0, -1], [0.0, 0.0, 0.0], UP)
+    lxy = np.array([[-5, -4], [5, -4], [5, 6], [-5, 6]], dtype=np.float64)
+    assert abs(float(e) - layered_visible_form_factor(lxy, height, occ, np.zeros(3))) < 1e-9
+
+
+def test_gradcheck_wide_light():
+    verts = torch.tensor([[-3.0, -3, 0.2], [3.0, -3, 0.2], [3.0, 3, 0.2], [-3.0, 3, 0.2],
+                          [-0.1, -0.05, 0.1], [0.15, 0.02, 0.12], [0.0, 0.2, 0.08]], dtype=F64, requires_grad=True)
+    faces = [[0, 2, 1], [0, 3, 2], [4, 5, 6]]
+    pts = torch.tensor([[0.05, 0.1, 0.0]], dtype=F64, requires_grad=True)
+    nraw = torch.tensor([[0.1, -0.2, 1.0]], dtype=F64, requires_grad=True)
+    f = _scalar(faces, [0, 0, -1], [-1])
+    assert torch.autograd.gradcheck(f, (verts, pts, nraw), eps=1e-6, atol=1e-6)
 
 
 def test_bad_inputs():

@@ -14,9 +14,11 @@ Beams (what the C++ stage does, details in ``csrc/core/shadow_beams.h``):
     A pair gets a beam when the point is in front of at least one face of the light
     (front = the side of ``(v1 - v0) x (v2 - v0)``) and a vertex of those faces is above
     the horizon ``n . d > 0``. The beam's axis is the normalised mean of the unit directions
-    to the front faces' vertices; every such direction must lie within
-    ``MAX_LIGHT_HALF_ANGLE`` of the axis, else ``ValueError`` (a point almost touching a
-    large light: split the light into smaller faces). The engine's window is the convex
+    to the front faces' vertices. When a direction lies more than ``MAX_LIGHT_HALF_ANGLE``
+    from it (a point close to a large light), the pair gets up to five beams instead, one
+    per face of a cube around the normal (``n, +-t, +-b``), each with the cube face's
+    square as window: the faces tile the sphere, so the light's pieces add up exactly, and
+    their cuts are constant planes. Otherwise the engine's window is the convex
     hull of the light's projection, slightly enlarged (occluders outside the light's
     outline are clipped away at once); candidates come from the scene BVH's frustum query
     over its bounding box, with a near plane at ``1e-4`` of the distance to the light's
@@ -84,9 +86,10 @@ from .validation import as_float_tensor
 
 __all__ = ["LightPolygons", "visible_light_polygons", "MAX_LIGHT_HALF_ANGLE", "ProvenanceMismatchWarning"]
 
-#: Largest angle (radians) between a beam's axis and a direction to a light vertex.
-#: Beyond it the image plane would stretch the window so far that the engine's fixed-point
-#: grid (2^-30 of the window) becomes coarse in angle; 80 degrees keeps it below ~1e-8 rad.
+#: Largest angle (radians) between a beam's axis and a direction to a light vertex; beyond
+#: it the pair is split into cube-face beams. A wider single beam would stretch the window so
+#: far that the engine's fixed-point grid (2^-30 of the window) coarsens in angle (the tangent
+#: grows without bound); 80 degrees keeps it below ~1e-8 rad.
 MAX_LIGHT_HALF_ANGLE = math.radians(80.0)
 
 # Shading points per batch of beams: bounds the memory of the frustum-query hit lists.
@@ -391,9 +394,7 @@ def visible_light_polygons(triangles, emitter, points, normals, own_face, bvh=No
     Raises:
         TypeError: wrong tensor types or dtypes, ``bvh`` not a SceneBVH.
         ValueError: wrong shapes, NaN/inf, non-unit normals, ``emitter``/``own_face`` values
-            out of range, ``bvh`` over another number of triangles, or a light subtending
-            more than ``MAX_LIGHT_HALF_ANGLE`` around its beam axis (the message names the
-            point and the light).
+            out of range, or ``bvh`` over another number of triangles.
 
     Example:
         >>> light = torch.tensor([[[-1., -1., 2.], [-1., 1., 2.], [1., 1., 2.]],

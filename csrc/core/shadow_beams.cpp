@@ -24,6 +24,10 @@ constexpr double kEdgeOnRelative = 1e-9;
 // Projected pieces whose doubled area is below this fraction of their squared size are
 // segments (as in torchvec/projection.py): dropped.
 constexpr double kDegenerateRelArea = 1e-15;
+// Smaller batches run on the calling thread: waking a thread team costs more than they
+// take, and on a loaded machine it may cost milliseconds (10x slower tests were measured).
+constexpr std::int64_t kMinParallelPoints = 256;
+constexpr std::int64_t kMinParallelBeams = 16;
 // Relative enlargement of the window (about its centroid) around the light's projection.
 constexpr double kWindowMargin = 1e-6;
 
@@ -76,7 +80,6 @@ void image_basis(const double* a, double* u, double* v) {
 
 struct PointBeams {
   ShadowBeams beams;
-  std::string error;
   std::vector<double> scratch;
 };
 
@@ -121,6 +124,89 @@ int convex_hull(const std::vector<double>& xy, double* hull) {
   return int(k);
 }
 
+// Append one beam: frame (u, v, a), image window (cx, cy, hx, hy), the engine's window
+// corners in [-1, 1]^2 (k of them), near and far along a.
+void push_beam(ShadowBeams& b, const double* p, std::int64_t s, std::int64_t l, const double* u, const double* v,
+               const double* a, const double* win, const double* engine_window, int k, double z0, double z1) {
+  b.point.push_back(s);
+  b.light.push_back(l);
+  b.frame.insert(b.frame.end(), u, u + 3);
+  b.frame.insert(b.frame.end(), v, v + 3);
+  b.frame.insert(b.frame.end(), a, a + 3);
+  b.window.insert(b.window.end(), win, win + 4);
+  for (int w = 0; w < kMaxWindowHull; ++w) {
+    const int c = std::min(w, k - 1);  // unused slots repeat the last corner
+    b.hull.push_back(engine_window[2 * c]);
+    b.hull.push_back(engine_window[2 * c + 1]);
+  }
+  b.hull_size.push_back(k);
+  b.near.push_back(kNearFraction * z0);
+  b.far.push_back(z1 * (1.0 + 1e-6));
+  const double cu[4] = {-1.0, 1.0, 1.0, -1.0}, cv[4] = {-1.0, -1.0, 1.0, 1.0};
+  for (int w = 0; w < 4; ++w) {
+    const double X = win[0] + cu[w] * win[2], Y = win[1] + cv[w] * win[3];
+    for (int c = 0; c < 3; ++c) b.corners.push_back(p[c] + a[c] + X * u[c] + Y * v[c]);
+  }
+}
+
+// A light too wide for one beam: up to five beams through the faces of a cube around the
+// normal (n, +-t, +-b; the face -n is below the horizon). The faces tile the sphere, so
+// the pieces of the light add up exactly; their cuts are constant planes (WINDOW_EDGE).
+void split_beams(const ShadowInputs& in, const std::vector<std::int64_t>& faces, const double* p, const double* n,
+                 std::int64_t s, std::int64_t l, PointBeams& res) {
+  double t[3], bt[3];
+  image_basis(n, t, bt);
+  const double* cube[3] = {n, t, bt};
+  static const double square[8] = {-1.0, -1.0, 1.0, -1.0, 1.0, 1.0, -1.0, 1.0};
+  static const double unit_window[4] = {0.0, 0.0, 1.0, 1.0};
+  std::vector<double> poly, next;
+  for (int axis = 0; axis < 5; ++axis) {
+    const double sign = (axis == 0 || axis % 2 == 1) ? 1.0 : -1.0;
+    double a[3], u[3], v[3];
+    const double* base = cube[(axis + 1) / 2];
+    for (int c = 0; c < 3; ++c) a[c] = sign * base[c];
+    const double* side = axis == 0 ? t : n;  // a cube axis orthogonal to a
+    for (int c = 0; c < 3; ++c) u[c] = side[c];
+    cross3(u, a, v);  // u x v = -a, v is a cube axis too
+    // Clip the front faces to the pyramid |u.d| <= a.d, |v.d| <= a.d and bound a.d there.
+    double z0 = std::numeric_limits<double>::infinity(), z1 = 0.0;
+    for (const std::int64_t f : faces) {
+      const double* vf = in.triangles + 9 * f;
+      if (face_side(vf, p) <= 0) continue;
+      poly.clear();
+      for (int k = 0; k < 3; ++k) {
+        double d[3];
+        sub3(vf + 3 * k, p, d);
+        poly.insert(poly.end(), d, d + 3);
+      }
+      for (int plane = 0; plane < 4 && !poly.empty(); ++plane) {
+        const double* w = plane < 2 ? u : v;
+        const double ws = plane % 2 == 0 ? -1.0 : 1.0;
+        auto g = [&](const double* d) { return dot3(a, d) + ws * dot3(w, d); };
+        next.clear();
+        const std::size_t m = poly.size() / 3;
+        for (std::size_t i = 0; i < m; ++i) {
+          const double* x = &poly[3 * i];
+          const double* y = &poly[3 * ((i + 1) % m)];
+          const double gx = g(x), gy = g(y);
+          if (gx >= 0) next.insert(next.end(), x, x + 3);
+          if ((gx >= 0) != (gy >= 0)) {
+            const double r = gx / (gx - gy);
+            for (int c = 0; c < 3; ++c) next.push_back(x[c] + r * (y[c] - x[c]));
+          }
+        }
+        poly.swap(next);
+      }
+      for (std::size_t i = 0; i < poly.size() / 3; ++i) {
+        const double z = dot3(a, &poly[3 * i]);
+        z0 = std::min(z0, z), z1 = std::max(z1, z);
+      }
+    }
+    if (!(z0 > 0.0 && z1 >= z0)) continue;  // the light misses this face of the cube
+    push_beam(res.beams, p, s, l, u, v, a, unit_window, square, 4, z0, z1);
+  }
+}
+
 void setup_point(const ShadowInputs& in, const std::vector<std::vector<std::int64_t>>& by_light, std::int64_t s,
                  double cos_max, PointBeams& res) {
   const double* p = in.points + 3 * s;
@@ -154,9 +240,8 @@ void setup_point(const ShadowInputs& in, const std::vector<std::vector<std::int6
       for (std::size_t k = 0; k < m && ok; ++k) ok = dot3(a, &dirs[3 * k]) >= cos_max * norm3(&dirs[3 * k]);
     }
     if (!ok) {
-      res.error = "light " + std::to_string(l) + " subtends more than the beam limit around its axis as seen from point " +
-                  std::to_string(s) + " (too close to the light: split the light into smaller faces or move the point)";
-      return;
+      split_beams(in, by_light[l], p, n, s, std::int64_t(l), res);
+      continue;
     }
     double u[3], v[3];
     image_basis(a, u, v);
@@ -171,7 +256,7 @@ void setup_point(const ShadowInputs& in, const std::vector<std::vector<std::int6
       z0 = std::min(z0, z), z1 = std::max(z1, z);
     }
     double hull[2 * kMaxWindowHull];
-    int k = convex_hull(xy, hull);
+    const int k = convex_hull(xy, hull);
     if (k < 3) continue;  // the light's projection has no area: nothing to see
     // Enlarge about the centroid so that the light's own edges lie strictly inside.
     double gx = 0.0, gy = 0.0;
@@ -186,28 +271,12 @@ void setup_point(const ShadowInputs& in, const std::vector<std::vector<std::int6
     }
     const double hx = 0.5 * (x1 - x0), hy = 0.5 * (y1 - y0);
     if (!(hx > 0.0 && hy > 0.0)) continue;
-    const double cx = 0.5 * (x0 + x1), cy = 0.5 * (y0 + y1);
-    ShadowBeams& b = res.beams;
-    b.point.push_back(s);
-    b.light.push_back(std::int64_t(l));
-    b.frame.insert(b.frame.end(), u, u + 3);
-    b.frame.insert(b.frame.end(), v, v + 3);
-    b.frame.insert(b.frame.end(), a, a + 3);
-    const double win[4] = {cx, cy, hx, hy};
-    b.window.insert(b.window.end(), win, win + 4);
-    for (int w = 0; w < kMaxWindowHull; ++w) {
-      const int c = std::min(w, k - 1);  // unused slots repeat the last corner
-      b.hull.push_back(std::clamp((hull[2 * c] - cx) / hx, -1.0, 1.0));
-      b.hull.push_back(std::clamp((hull[2 * c + 1] - cy) / hy, -1.0, 1.0));
+    const double win[4] = {0.5 * (x0 + x1), 0.5 * (y0 + y1), hx, hy};
+    for (int w = 0; w < k; ++w) {  // into the engine's [-1, 1]^2
+      hull[2 * w] = std::clamp((hull[2 * w] - win[0]) / hx, -1.0, 1.0);
+      hull[2 * w + 1] = std::clamp((hull[2 * w + 1] - win[1]) / hy, -1.0, 1.0);
     }
-    b.hull_size.push_back(k);
-    b.near.push_back(kNearFraction * z0);
-    b.far.push_back(z1 * (1.0 + 1e-6));
-    const double cu[4] = {-1.0, 1.0, 1.0, -1.0}, cv[4] = {-1.0, -1.0, 1.0, 1.0};
-    for (int w = 0; w < 4; ++w) {
-      const double X = cx + cu[w] * hx, Y = cy + cv[w] * hy;
-      for (int c = 0; c < 3; ++c) b.corners.push_back(p[c] + a[c] + X * u[c] + Y * v[c]);
-    }
+    push_beam(res.beams, p, s, std::int64_t(l), u, v, a, win, hull, k, z0, z1);
   }
 }
 
@@ -368,12 +437,11 @@ void setup_shadow_beams(const ShadowInputs& in, double max_half_angle, ShadowBea
   const double cos_max = std::cos(max_half_angle);
   std::vector<PointBeams> per(std::size_t(in.num_points));
 #ifdef TORCHVEC_WITH_OPENMP
-#pragma omp parallel for schedule(dynamic, 64)
+#pragma omp parallel for schedule(dynamic, 64) if (in.num_points >= kMinParallelPoints)
 #endif
   for (std::int64_t s = 0; s < in.num_points; ++s) setup_point(in, by_light, s, cos_max, per[s]);
   out = ShadowBeams{};
   for (const PointBeams& r : per) {
-    if (!r.error.empty()) throw std::invalid_argument(r.error);
     append(out.point, r.beams.point);
     append(out.light, r.beams.light);
     append(out.frame, r.beams.frame);
@@ -391,7 +459,7 @@ void shadow_beam_polygons(const ShadowInputs& in, const ShadowBeams& beams, cons
   const std::int64_t nb = beams.count();
   std::vector<BeamResult> per(static_cast<std::size_t>(nb));
 #ifdef TORCHVEC_WITH_OPENMP
-#pragma omp parallel
+#pragma omp parallel if (nb >= kMinParallelBeams)
 #endif
   {
     Vectorizer engine;  // one engine (and its scratch) per thread

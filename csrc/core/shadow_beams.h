@@ -72,8 +72,10 @@ struct ShadowBeams {
   std::int64_t count() const { return std::int64_t(point.size()); }
 };
 
-// Throws std::invalid_argument naming the point and light when a light subtends more
-// than max_half_angle (radians) around its beam axis.
+// A light with a vertex more than max_half_angle (radians) from its beam's axis gets up
+// to five beams instead, one per face of a cube around the normal (n, +-t, +-b), each
+// with the cube face's square as window: the faces tile the sphere, so the light's pieces
+// add up exactly. Throws std::invalid_argument for max_half_angle outside (0, pi/2).
 void setup_shadow_beams(const ShadowInputs& in, double max_half_angle, ShadowBeams& out);
 
 // Stage 2 result. Provenance rows [V][7] follow torchvec/provenance.py, with "triangle"
