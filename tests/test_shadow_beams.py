@@ -446,3 +446,42 @@ def test_bad_inputs():
         visible_light_polygons(tris, em, p, n, own, bvh="tree")
     with pytest.raises(ValueError, match="bvh"):
         visible_light_polygons(tris, em, p, n, own, bvh=SceneBVH(torch.cat([tris, tris])))
+
+
+@pytest.mark.slow
+def test_spot_cow_penumbrae_against_raycast():
+    # Ground points around the spot cow under a quad light (y up), where the cow casts
+    # penumbrae, against ray-cast quadrature over the light (120^2 samples per face: its
+    # error at shadow boundaries is ~1e-6 here; measured agreement 1e-7 .. 1.3e-6).
+    import os
+
+    from torchvec.mesh_io import load_mesh
+
+    path = os.path.join(os.path.dirname(__file__), os.pardir, "torchvec", "data", "meshes", "spot.obj")
+    cow = load_mesh(path, dtype=F64).triangles().to(F64)
+    lo, hi = cow.reshape(-1, 3).min(0).values, cow.reshape(-1, 3).max(0).values
+    ext, g = float((hi - lo).max()), float(lo[1])
+    cx, cz = float(lo[0] + hi[0]) / 2, float(lo[2] + hi[2]) / 2
+
+    def yquad(x0, x1, z0, z1, y, down):
+        a, b, c, d = [x0, y, z0], [x1, y, z0], [x1, y, z1], [x0, y, z1]
+        return torch.tensor([[a, b, c], [a, c, d]] if down else [[a, c, b], [a, d, c]], dtype=F64)
+
+    ground = yquad(cx - 2 * ext, cx + 2 * ext, cz - 2 * ext, cz + 2 * ext, g, down=False)
+    light = yquad(cx - 0.3 * ext, cx + 0.1 * ext, cz - 0.2 * ext, cz + 0.2 * ext, float(hi[1]) + 0.8 * ext, down=True)
+    tris = torch.cat([cow, ground, light])
+    f = tris.shape[0]
+    emitter = torch.full((f,), -1)
+    emitter[-2:] = 0
+    rng = np.random.default_rng(3)
+    u = rng.uniform(-0.4, 0.4, (40, 2))
+    pts = torch.tensor(np.c_[cx + u[:, 0] * ext, np.full(40, g), cz + u[:, 1] * ext], dtype=F64)
+    nrm = torch.tensor([[0.0, 1.0, 0.0]], dtype=F64).expand(40, 3).contiguous()
+    lp = visible_light_polygons(tris, emitter, pts, nrm, torch.full((40,), -1))
+    e = irradiance(lp, nrm)
+    penumbra = [k for k in range(40) if 0.0 < float(e[k]) < 0.98 * float(e.max())][:3]
+    assert len(penumbra) == 3
+    for k in penumbra:
+        ref = raycast_form_factor(tris.numpy(), [f - 2, f - 1], pts[k].numpy(), np.array([0.0, 1.0, 0.0]),
+                                  skip={f - 4, f - 3}, n=120)
+        assert abs(float(e[k]) - ref) < 5e-6, (k, float(e[k]), ref)
