@@ -376,6 +376,30 @@ def test_gradcheck_receiver_on_mesh():
     assert torch.autograd.gradcheck(f, (verts,), eps=1e-6, atol=1e-6, fast_mode=True)
 
 
+@pytest.mark.parametrize("scale", [1e-4, 1.0, 1e4])
+def test_scale_invariance_and_float32(scale):
+    occ = quad(-10.0, 0.0, -10.0, 10.0, 1.0, down=False)
+    tris = torch.cat([quad(-1, 1, -1, 1, 2.0), occ]) * scale
+    pts = np.array([[-0.5, 0.25, 0.0], [0.3, -0.4, 0.0]]) * scale
+    for dtype in (F64, torch.float32):
+        _, e = run(tris.to(dtype), [0, 0, -1, -1], torch.tensor(pts, dtype=dtype), UP)
+        for k, (x, y, _z) in enumerate(pts / scale):
+            expect = rectangle_form_factor(max(-1.0, -x) - x, 1 - x, -1 - y, 1 - y, 2.0)
+            assert abs(float(e[k]) - expect) < (1e-9 if dtype == F64 else 1e-5)
+
+
+def test_degenerate_light_faces_gaps_in_light_indices_and_enclosed_points():
+    light = quad(-1, 1, -1, 1, 2.0)
+    flat = torch.tensor([[[0.0, 0.0, 2.0], [1.0, 0.0, 2.0], [2.0, 0.0, 2.0]]], dtype=F64)  # zero area
+    tris = torch.cat([light, flat, box(4, 6, -1, 1, -0.5, 0.5)])
+    emitter = [2, 2, 2] + [-1] * 12  # only light 2 exists
+    lp, e = run(tris, emitter, [[0.0, 0.0, 0.0], [5.0, 0.0, 0.0], [5.0, 0.0, 1.0]], UP)
+    assert abs(float(e[0]) - rectangle_form_factor(-1, 1, -1, 1, 2.0)) < 1e-12
+    assert float(e[1]) == 0.0  # inside a closed box: nothing visible
+    assert abs(float(e[2]) - rectangle_form_factor(-6, -4, -1, 1, 1.0)) < 1e-12  # on top of it
+    assert set(lp.light.tolist()) == {2} and set(lp.face.tolist()) <= {0, 1}
+
+
 def test_no_emitters_and_no_points():
     tris = box(0, 1, 0, 1, 0, 1)
     lp = visible_light_polygons(tris, torch.full((12,), -1), torch.zeros(1, 3, dtype=F64),
