@@ -306,6 +306,24 @@ def test_wrong_provenance_falls_back_to_the_engine_with_a_warning():
     assert torch.allclose(bad, good, atol=1e-8) and torch.isfinite(bad).all()
 
 
+def test_opcheck_ops():
+    import torchvec.shadow_beams as sb
+
+    tris = torch.cat([quad(-1, 1, -1, 1, 2.0), box(-0.3, 0.3, -0.2, 0.4, 0.5, 0.9)])
+    em = torch.tensor([0, 0] + [-1] * 12)
+    pts = torch.tensor([[0.1, 0.0, 0.0], [0.5, 0.4, 0.0], [3.0, 0.0, 3.0]], dtype=F64)
+    nrm = torch.tensor([UP] * 3, dtype=F64)
+    own = torch.tensor([-1, -1, -1])
+    args = (tris, em, pts, nrm, own, sb.MAX_LIGHT_HALF_ANGLE)
+    torch.library.opcheck(torch.ops.torchvec.shadow_beam_setup.default, args)
+    point, light, frame, window, hull, hull_size, near, far, corners = torch.ops.torchvec.shadow_beam_setup(*args)
+    assert point.tolist() == [0, 1]  # the third point is above the light
+    hits = SceneBVH(tris).query_batch(pts[point], corners, near, far, axes=frame[:, 2].contiguous())
+    torch.library.opcheck(torch.ops.torchvec.shadow_beam_polygons.default,
+                          (tris, em, pts, nrm, own, point, light, frame, window, hull, hull_size, near,
+                           hits.offsets, hits.indices))
+
+
 def test_bvh_argument_matches_internal():
     tris = torch.cat([quad(-1, 1, -1, 1, 2.0), box(-0.2, 0.2, -0.2, 0.2, 0.8, 1.0)])
     emitter = torch.tensor([0, 0] + [-1] * 12)

@@ -92,6 +92,9 @@ __all__ = ["LightPolygons", "visible_light_polygons", "MAX_LIGHT_HALF_ANGLE", "P
 #: grows without bound); 80 degrees keeps it below ~1e-8 rad.
 MAX_LIGHT_HALF_ANGLE = math.radians(80.0)
 
+# Corners of the engine's window per beam (kept in sync with kMaxWindowHull in
+# csrc/core/shadow_beams.h).
+_MAX_WINDOW_HULL = 16
 # Shading points per batch of beams: bounds the memory of the frustum-query hit lists.
 _POINTS_PER_CHUNK = 4096
 # Unit normals are accepted within this relative error.
@@ -372,6 +375,27 @@ def _clip_to_horizon(dirs, offsets, side):
     out = dirs.new_zeros((keep.shape[0] + cut.shape[0], 3)).index_copy(0, slots, torch.cat([dirs[keep], hit]))
     del counts
     return out, torch.cat([end.new_zeros(1), end])[offsets]
+
+
+@torch.library.register_fake("torchvec::shadow_beam_setup")
+def _shadow_beam_setup_fake(triangles, emitter, points, normals, own_face, max_half_angle):
+    b = torch.library.get_ctx().new_dynamic_size()
+    f, i = dict(dtype=torch.float64), dict(dtype=torch.int64)
+    return (points.new_empty((b,), **i), points.new_empty((b,), **i), points.new_empty((b, 3, 3), **f),
+            points.new_empty((b, 4), **f), points.new_empty((b, _MAX_WINDOW_HULL, 2), **f),
+            points.new_empty((b,), **i), points.new_empty((b,), **f), points.new_empty((b,), **f),
+            points.new_empty((b, 4, 3), **f))
+
+
+@torch.library.register_fake("torchvec::shadow_beam_polygons")
+def _shadow_beam_polygons_fake(triangles, emitter, points, normals, own_face, beam_point, beam_light, frame, window,
+                               hull, hull_size, near, hit_offsets, hit_indices):
+    ctx = torch.library.get_ctx()
+    v, p, q = ctx.new_dynamic_size(), ctx.new_dynamic_size(), ctx.new_dynamic_size()
+    f, i = dict(dtype=torch.float64), dict(dtype=torch.int64)
+    return (points.new_empty((v, 3), **f), points.new_empty((p + 1,), **i), points.new_empty((p,), **i),
+            points.new_empty((p,), **i), points.new_empty((v, 7), **i), points.new_empty((q, 7), **i),
+            points.new_empty((q,), **i))
 
 
 def visible_light_polygons(triangles, emitter, points, normals, own_face, bvh=None) -> LightPolygons:
