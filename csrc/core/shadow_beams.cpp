@@ -285,6 +285,28 @@ void append(std::vector<T>& dst, const std::vector<T>& src) {
   dst.insert(dst.end(), src.begin(), src.end());
 }
 
+// True when the projected triangle xyz (x, y, depth rows) and the convex CCW window
+// (k corners) are strictly apart along one of their edges (separating axis theorem).
+bool separated(const double (*xyz)[3], const double* win, int k) {
+  for (int w = 0; w < k; ++w) {
+    const double ax = win[2 * w], ay = win[2 * w + 1];
+    const double bx = win[2 * ((w + 1) % k)] - ax, by = win[2 * ((w + 1) % k) + 1] - ay;
+    bool all_out = true;
+    for (int j = 0; j < 3 && all_out; ++j) all_out = bx * (xyz[j][1] - ay) - by * (xyz[j][0] - ax) < 0.0;
+    if (all_out) return true;
+  }
+  const double turn = (xyz[1][0] - xyz[0][0]) * (xyz[2][1] - xyz[0][1]) - (xyz[1][1] - xyz[0][1]) * (xyz[2][0] - xyz[0][0]);
+  const double sign = turn > 0.0 ? 1.0 : -1.0;
+  for (int j = 0; j < 3; ++j) {
+    const double ax = xyz[j][0], ay = xyz[j][1];
+    const double bx = xyz[(j + 1) % 3][0] - ax, by = xyz[(j + 1) % 3][1] - ay;
+    bool all_out = true;
+    for (int w = 0; w < k && all_out; ++w) all_out = sign * (bx * (win[2 * w + 1] - ay) - by * (win[2 * w] - ax)) < 0.0;
+    if (all_out) return true;
+  }
+  return false;
+}
+
 // What one beam hands to the concatenation (piece ids local to the beam).
 struct BeamResult {
   std::vector<double> directions;
@@ -314,6 +336,8 @@ void run_beam(const ShadowInputs& in, const ShadowBeams& beams, std::int64_t bi,
   const double hx = beams.window[4 * bi + 2], hy = beams.window[4 * bi + 3];
   const double near = beams.near[bi];
   const std::int64_t own = in.own_face[s];
+  const double* win = &beams.hull[2 * kMaxWindowHull * bi];
+  const int k = int(beams.hull_size[bi]);
 
   auto add_piece = [&](const Piece& pc, const double (*d)[3], std::int64_t label) {
     double xyz[3][3];
@@ -328,6 +352,7 @@ void run_beam(const ShadowInputs& in, const ShadowBeams& beams, std::int64_t bi,
     const double area2 = std::fabs(e1x * e2y - e1y * e2x);
     const double size2 = std::max(e1x * e1x + e1y * e1y, e2x * e2x + e2y * e2y);
     if (!(area2 > kDegenerateRelArea * size2)) return;
+    if (separated(xyz, win, k)) return;  // misses the light's outline: the engine would drop it
     for (int j = 0; j < 3; ++j) tri.insert(tri.end(), xyz[j], xyz[j] + 3);
     labels.push_back(label);
     pieces.push_back(pc);
