@@ -418,6 +418,24 @@ def test_degenerate_light_faces_gaps_in_light_indices_and_enclosed_points():
     assert set(lp.light.tolist()) == {2} and set(lp.face.tolist()) <= {0, 1}
 
 
+@pytest.mark.parametrize("gap", [1e-3, 1e-6, 1e-8])
+def test_lights_seen_almost_edge_on(gap):
+    # A light in the plane y = gap (facing -y) seen from the origin, and a needle-thin
+    # light along a diagonal: windows that rounding would flatten still work.
+    from shadow_oracle import lambert_irradiance
+
+    v = torch.tensor([[[-1.0, gap, 0.5], [1.0, gap, 0.5], [1.0, gap, 2.5]],
+                      [[-1.0, gap, 0.5], [1.0, gap, 2.5], [-1.0, gap, 2.5]]], dtype=F64)
+    _, e = run(v, [0, 0], [0.0, 0.0, 0.0], UP)
+    quad_pts = np.array([[-1.0, gap, 0.5], [1.0, gap, 0.5], [1.0, gap, 2.5], [-1.0, gap, 2.5]])
+    ref = lambert_irradiance(quad_pts, np.zeros(3), np.array(UP))
+    assert abs(float(e) - ref) < 1e-9 * max(1.0, ref / gap)
+    needle = torch.tensor([[[0.0, 0.0, 1.0], [1.0, 1.0 + gap, 2.0], [1.0, 1.0, 2.0]]], dtype=F64)
+    _, e = run(needle, [0], [0.0, 0.0, 0.0], UP)
+    ref = lambert_irradiance(needle[0].numpy(), np.zeros(3), np.array(UP))
+    assert abs(float(e) - ref) < 1e-6 * ref
+
+
 def test_no_emitters_and_no_points():
     tris = box(0, 1, 0, 1, 0, 1)
     lp = visible_light_polygons(tris, torch.full((12,), -1), torch.zeros(1, 3, dtype=F64),

@@ -7,6 +7,7 @@
 #include <stdexcept>
 #include <string>
 
+#include "fixed_point.h"
 #include "provenance.h"
 #include "vectorizer.h"
 
@@ -122,6 +123,17 @@ int convex_hull(const std::vector<double>& xy, double* hull) {
   }
   for (std::size_t i = 0; i < k; ++i) hull[2 * i] = h[i].first, hull[2 * i + 1] = h[i].second;
   return int(k);
+}
+
+// The engine rounds its window to fixed point; it needs every corner to turn strictly left.
+bool strictly_convex_in_fixed_point(const double* w, int k) {
+  for (int i = 0; i < k; ++i) {
+    const Point a{to_fixed(w[2 * i]), to_fixed(w[2 * i + 1])};
+    const Point b{to_fixed(w[2 * ((i + 1) % k)]), to_fixed(w[2 * ((i + 1) % k) + 1])};
+    const Point c{to_fixed(w[2 * ((i + 2) % k)]), to_fixed(w[2 * ((i + 2) % k) + 1])};
+    if (cross(a, b, c) <= 0) return false;
+  }
+  return true;
 }
 
 // Append one beam: frame (u, v, a), image window (cx, cy, hx, hy), the engine's window
@@ -275,6 +287,13 @@ void setup_point(const ShadowInputs& in, const std::vector<std::vector<std::int6
     for (int w = 0; w < k; ++w) {  // into the engine's [-1, 1]^2
       hull[2 * w] = std::clamp((hull[2 * w] - win[0]) / hx, -1.0, 1.0);
       hull[2 * w + 1] = std::clamp((hull[2 * w + 1] - win[1]) / hy, -1.0, 1.0);
+    }
+    if (!strictly_convex_in_fixed_point(hull, k)) {
+      // Corners that rounding merges or straightens (a sliver of a light seen edge-on):
+      // the bounding box, which always is a valid window, encloses the light as well.
+      static const double square[8] = {-1.0, -1.0, 1.0, -1.0, 1.0, 1.0, -1.0, 1.0};
+      push_beam(res.beams, p, s, std::int64_t(l), u, v, a, win, square, 4, z0, z1);
+      continue;
     }
     push_beam(res.beams, p, s, std::int64_t(l), u, v, a, win, hull, k, z0, z1);
   }
