@@ -16,21 +16,23 @@
 //      [-1, 1]^2). Occluders outside the light's outline are clipped away at once.
 //      The frustum query uses the bounding box (4 corners for every beam of a batch).
 //      near = kNearFraction * (nearest front-face vertex along a), far = farthest one
-//      (times 1 + 1e-6): the frustum for the scene BVH.
+//      (times 1 + 1e-6): the frustum for the scene BVH. A light reaching further than
+//      max_half_angle from the axis is split into cube-face beams (setup_shadow_beams).
 //   2. shadow_beam_polygons: per beam, the candidate faces (BVH hits) minus the point's
 //      own face and minus faces whose plane passes through the point (seen edge-on: they
 //      cover no solid angle; this is what keeps coplanar neighbours of the own face from
 //      leaking or blocking), clipped in 3D to the near plane (a crossing face becomes 1 or
 //      2 "pieces"), projected with depth -1/z (affine in the image, smaller = nearer),
-//      labelled (each front face of the beam's light its own label, every other face one
+//      dropped when they miss the window (separating axes), labelled (each front face of the beam's light its own label, every other face one
 //      shared occluder label: back faces of the light and other lights' faces occlude),
-//      vectorized, and the visible polygons owned by the light's front faces kept with
+//      vectorized nearest first (the result does not depend on the order; the speed
+//      does: 3.7x under the spot cow), and the visible polygons owned by the light's front faces kept with
 //      their provenance expressed in pieces (encoding: torchvec/shadow_beams.py, the one
 //      place it is documented; the numbers below mirror it).
 //
-// Plain arrays and std containers only (no torch). Beams run in parallel (OpenMP), one
-// engine per thread; outputs are concatenated in beam order, so they do not depend on
-// the thread count.
+// Plain arrays and std containers only (no torch). Beams run in parallel (OpenMP, from 16
+// beams / 256 points on), one engine per thread; outputs are concatenated in beam order,
+// so they do not depend on the thread count.
 #pragma once
 
 #include <cstdint>
