@@ -289,6 +289,27 @@ def test_independent_of_thread_count():
     assert torch.equal(a.directions, b.directions)
 
 
+def test_chunks_of_points_give_the_same_result(monkeypatch):
+    import torchvec.shadow_beams as sb
+
+    tris = torch.cat([quad(-1, 1, -1, 1, 2.0), box(-0.3, 0.3, -0.2, 0.4, 0.5, 0.9), quad(1.5, 2, 0, 1, 1.5),
+                      torch.tensor(PENETRATING, dtype=F64).reshape(3, 3, 3)])
+    emitter = torch.tensor([0, 0] + [-1] * 12 + [1, 1] + [-1] * 3)
+    rng = np.random.default_rng(7)
+    pts = torch.tensor(np.c_[rng.uniform(-1.5, 2.5, (40, 2)), np.zeros(40)], dtype=F64, requires_grad=True)
+    nrm = torch.tensor([UP], dtype=F64).expand(40, 3).contiguous()
+    own = torch.full((40,), -1)
+    whole = visible_light_polygons(tris, emitter, pts, nrm, own)
+    monkeypatch.setattr(sb, "_POINTS_PER_CHUNK", 7)
+    chunked = visible_light_polygons(tris, emitter, pts, nrm, own)
+    for name in ("offsets", "point", "face", "light"):
+        assert torch.equal(getattr(whole, name), getattr(chunked, name)), name
+    assert torch.equal(whole.directions, chunked.directions)
+    ga, = torch.autograd.grad(irradiance(whole, nrm).sum(), pts)
+    gb, = torch.autograd.grad(irradiance(chunked, nrm).sum(), pts)
+    assert torch.equal(ga, gb)
+
+
 def test_wrong_provenance_falls_back_to_the_engine_with_a_warning():
     import torchvec.shadow_beams as sb
 
