@@ -5,7 +5,6 @@
 #include <cmath>
 #include <limits>
 #include <stdexcept>
-#include <string>
 
 #include "fixed_point.h"
 #include "provenance.h"
@@ -432,7 +431,18 @@ void run_beam(const ShadowInputs& in, const ShadowBeams& beams, std::int64_t bi,
     const double dx = nearest(x), dy = nearest(y);
     return dx < dy || (dx == dy && x < y);
   });
-  for (const std::int64_t i : order) engine.insert(i);
+  // Once everything visible is nearer than the next triangle's nearest point, the rest
+  // are hidden: the engine would find no leaf for them (its query prunes subtrees whose
+  // farthest visible depth is in front), so stopping changes nothing. The margin is ten
+  // times the engine's depth tolerance (1e-9 of the beam's depth scale).
+  double zscale = 0.0;
+  for (std::size_t i = 2; i < tri.size(); i += 3) zscale = std::max(zscale, std::fabs(tri[i]));
+  const double margin = 1e-8 * zscale;
+  const Vbvh& tree = engine.tree();
+  for (const std::int64_t i : order) {
+    if (tree.node(tree.root()).zmax < nearest(i) - margin) break;
+    engine.insert(i);
+  }
 
   out_id.assign(std::size_t(n), -1);
   auto piece_id = [&](std::int64_t i) -> std::int64_t {
