@@ -1,24 +1,33 @@
 """Public names of the primary-visibility renderer, for ``torchvec/__init__.py`` to re-export.
 
 ``from .api_render import *`` exposes the scene model, camera, mesh loading, projection
-and ``render``/``Renderer`` (issue 3).
+and ``render``/``Renderer`` (issue 3), materials and lights (issue 4).
 """
 
 from .camera import Camera
+from .lights import AreaLight, PointLight
+from .materials import Conductor, Diffuse, Material, RoughConductor, TwoSided
 from .mesh_io import load_mesh
 from .projection import ProjectedTriangles, project_scene
 from .render import ProvenanceMismatchWarning, Renderer, RenderResult, render
-from .scene import Diffuse, Mesh, Scene
+from .scene import Mesh, Scene, SceneGeometry
 
 __all__ = [
+    "AreaLight",
     "Camera",
+    "Conductor",
     "Diffuse",
+    "Material",
     "Mesh",
+    "PointLight",
     "ProjectedTriangles",
     "ProvenanceMismatchWarning",
     "RenderResult",
     "Renderer",
+    "RoughConductor",
     "Scene",
+    "SceneGeometry",
+    "TwoSided",
     "load_mesh",
     "project_scene",
     "render",

@@ -7,12 +7,13 @@ import os
 import numpy as np
 import torch
 
-from .scene import Diffuse, Mesh
+from .materials import Material
+from .scene import Mesh
 
 __all__ = ["load_mesh"]
 
 
-def load_mesh(path, material: Diffuse | None = None, name: str | None = None, *, dtype=torch.float32) -> Mesh:
+def load_mesh(path, material: Material | None = None, name: str | None = None, *, dtype=torch.float32) -> Mesh:
     """Load a triangle mesh file as a :class:`~torchvec.scene.Mesh`.
 
     Uses ``trimesh.load(path, process=False, force='mesh')``: vertices keep the file's order
@@ -21,7 +22,7 @@ def load_mesh(path, material: Diffuse | None = None, name: str | None = None, *,
 
     Args:
         path: file path (str or ``os.PathLike``).
-        material: material of the mesh (default: 0.5 grey :class:`~torchvec.scene.Diffuse`).
+        material: material of the mesh (any ``torchvec.materials`` material; default 0.5 grey ``Diffuse``).
         name: mesh name (default: the file name without extension).
         dtype: float dtype of the vertices (float32 default, float64 for gradcheck).
 

@@ -38,10 +38,11 @@ class ProjectedTriangles:
     Attributes:
         triangles: float64 ``[N, 3, 3]`` ``(x, y, -1/d)`` per vertex; differentiable with
             respect to the scene's vertices and camera.
-        mesh: int64 ``[N]`` index of the source mesh in ``scene.meshes``.
-        face: int64 ``[N]`` face index within that mesh.
-        global_face: int64 ``[N]`` face index into all faces of the scene, meshes in order
-            (``scene.face_offsets()[mesh] + face``).
+        mesh: int64 ``[N]`` index of the source object: ``scene.meshes[mesh]``, or the
+            area light ``scene.lights[mesh - len(scene.meshes)]``.
+        face: int64 ``[N]`` face index within that object.
+        global_face: int64 ``[N]`` face index into all faces of the scene, meshes then area
+            lights (``scene.face_offsets()[mesh] + face``, the row of ``scene.geometry()``).
 
     A face crossing a clip plane may appear twice (split into two triangles).
     """
@@ -113,17 +114,14 @@ def clip_triangles(tris: torch.Tensor, signed: torch.Tensor) -> tuple[torch.Tens
 
 
 def scene_triangles(scene) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """All faces of the scene as float64 world-space triangles.
+    """All faces of the scene (meshes, then area lights) as float64 world-space triangles.
 
     Returns:
-        ``(triangles [T, 3, 3], mesh [T], face [T])`` with meshes in ``scene.meshes`` order.
+        ``(triangles [T, 3, 3], object [T], face [T])`` in ``scene.geometry()`` order; the
+        object index counts ``scene.meshes`` then ``scene.lights``.
     """
-    tris, mesh, face = [], [], []
-    for m_idx, m in enumerate(scene.meshes):
-        tris.append(m.triangles().to(torch.float64))
-        mesh.append(torch.full((m.num_faces,), m_idx, dtype=torch.int64))
-        face.append(torch.arange(m.num_faces, dtype=torch.int64))
-    return torch.cat(tris), torch.cat(mesh), torch.cat(face)
+    geometry = scene.geometry()
+    return geometry.triangles, geometry.object_index, geometry.face_index
 
 
 def project_scene(scene, camera: Camera | None = None, *, cull: bool = True) -> ProjectedTriangles:

@@ -32,6 +32,7 @@ from .projection import ProjectedTriangles, project_scene
 # _lines: the one definition of a provenance line's coefficients (torchvec.provenance).
 from .provenance import CROSSING, WINDOW_CORNER, _lines, recompute_vertices
 from .scene import Scene
+from .triangles import TriangleSet
 
 __all__ = ["ProvenanceMismatchWarning", "RenderResult", "Renderer", "render"]
 
@@ -48,10 +49,11 @@ class RenderResult:
         image: float ``[H, W, 3]``, as :func:`render` returns.
         coverage: float ``[H, W]`` in ``[0, 1]``: the fraction of each pixel covered by
             scene surfaces (a differentiable foreground mask), same dtype as ``image``.
-        mesh_id: int64 ``[H, W]``: index into ``scene.meshes`` of the dominant face.
-        face_id: int64 ``[H, W]``: face index within that mesh.
+        mesh_id: int64 ``[H, W]``: object of the dominant face: an index into
+            ``scene.meshes``, or ``len(scene.meshes) + i`` for the area light ``scene.lights[i]``.
+        face_id: int64 ``[H, W]``: face index within that object.
         triangle_id: int64 ``[H, W]``: the dominant face as a global index over all faces
-            of the scene (``scene.face_offsets()[mesh_id] + face_id``).
+            of the scene, meshes then area lights (``scene.face_offsets()[mesh_id] + face_id``).
 
     The *dominant* face of a pixel is the one with the largest visible area in it, the
     background competing as a candidate of its own; ids are ``-1`` where the background
@@ -151,8 +153,21 @@ def _rebuild_vertices(polys, tris: torch.Tensor, window: torch.Tensor, pixel_siz
 
 
 def _face_albedo(scene) -> torch.Tensor:
-    """float64 ``[F_total, 3]`` albedo per global face (differentiable in every albedo)."""
-    return torch.cat([m.material.face_albedo(m.num_faces).to(torch.float64) for m in scene.meshes])
+    """float64 ``[F_total, 3]`` colour per global face (differentiable in every parameter).
+
+    What albedo mode shows (``Material.face_base_color``): a Diffuse's albedo, a conductor's
+    specular reflectance, a TwoSided's inner material's colour; an area light shows its
+    material's colour, black when it has none (it emits only).
+    """
+    rows = []
+    for item in scene.objects():
+        if not isinstance(item, TriangleSet):
+            continue  # point lights have no geometry
+        if item.material is None:
+            rows.append(torch.zeros(item.num_faces, 3, dtype=torch.float64))
+        else:
+            rows.append(item.material.face_base_color(item.num_faces).to(torch.float64))
+    return torch.cat(rows)
 
 
 def _dominant(pixel, gface, area, num_pixels: int, num_faces: int):
@@ -175,7 +190,10 @@ def render(scene, mode: str = "albedo", *, tile: int = 16, aovs: bool = False, s
 
     Args:
         scene: a ``torchvec.Scene`` (meshes, camera, background).
-        mode: ``"albedo"``: each surface shows its material's albedo (unlit).
+        mode: ``"albedo"``: each surface shows its material's colour, unlit (a Diffuse's
+            albedo, a conductor's specular reflectance, a TwoSided's inner material's colour;
+            area lights occlude like any surface and show their material's colour, black
+            for an emit-only light).
         tile: beam size in pixels handed to the visibility engine, a power of two (1 = one
             beam per pixel as in the paper); performance only, the image does not depend on it.
         aovs: also return coverage and dominant-face ids (:class:`RenderResult`).

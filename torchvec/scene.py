@@ -1,98 +1,57 @@
-"""Scene model for the renderers: meshes, materials and the scene that holds them.
+"""Scene model for the renderers: meshes, lights, the camera and the scene that holds them.
 
 Everything is plain torch tensors so that a training loop can swap an attribute between
 renders (``mesh.vertices = v0 + offset`` with ``offset.requires_grad_()``) and receive
 gradients in it. Inputs are checked when set (and again at render time, since tensors can
-be changed in place) with errors that name the argument.
+be changed in place) with errors that name the argument. Materials live in
+``torchvec.materials`` and lights in ``torchvec.lights``; ``Diffuse`` is re-exported here so
+that ``from torchvec.scene import Diffuse`` keeps working.
 
 Convention:
-    World space is right-handed and unit-free; a triangle's winding does not matter to
-    primary visibility (no back-face culling, as in Mitsuba 3 with a two-sided ``diffuse``).
-    Colours are linear RGB, channel order R, G, B.
+    World space is right-handed and unit-free. Colours are linear RGB, channel order R, G, B.
+    A face's FRONT is the side of ``(v1 - v0) x (v2 - v0)`` (counter-clockwise winding, as
+    Mitsuba 3): one-sided materials shade and area lights emit only there. Primary
+    visibility ignores winding (no back-face culling): every face of every mesh and area
+    light occludes.
+    *Objects* are ``scene.meshes`` followed by ``scene.lights``; object ``o < len(meshes)`` is
+    ``meshes[o]``, otherwise ``lights[o - len(meshes)]``. *Global faces* number the faces of
+    all objects in that order (point lights own none); this is the row order of
+    :meth:`Scene.geometry` and of the renderer's face ids.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Iterable, Sequence
 
 import torch
 
-from .validation import as_float_tensor, check_name
 from .camera import Camera
+from .lights import AreaLight, PointLight
+from .materials import Diffuse, Material, check_material
+from .triangles import TriangleSet
+from .validation import as_float_tensor, check_name
 
-__all__ = ["Diffuse", "Mesh", "Scene"]
-
-
-class Diffuse:
-    """A diffuse (Lambertian) material; in ``mode="albedo"`` renders show its albedo.
-
-    Args:
-        albedo: float ``[3]`` RGB for the whole mesh, or ``[F, 3]`` one RGB per face of the
-            mesh it is attached to (checked against the mesh's face count). Numbers or
-            sequences are turned into float32 tensors; a tensor is kept as is, so it may
-            require grad. Default 0.5 grey, as Mitsuba 3's ``diffuse``.
-        name: object name.
-
-    Attributes:
-        albedo: the tensor; may be replaced between renders.
-        name: str.
-
-    Example:
-        >>> Diffuse([0.8, 0.2, 0.1]).albedo.shape
-        torch.Size([3])
-    """
-
-    def __init__(self, albedo=(0.5, 0.5, 0.5), name: str = "diffuse"):
-        self.name = check_name(name, "Diffuse")
-        self.albedo = albedo
-
-    @property
-    def albedo(self) -> torch.Tensor:
-        return self._albedo
-
-    @albedo.setter
-    def albedo(self, value) -> None:
-        if isinstance(value, torch.Tensor) and value.dim() == 2:
-            self._albedo = as_float_tensor(value, "albedo", (None, 3))
-        else:
-            self._albedo = as_float_tensor(value, "albedo", (3,))
-
-    @property
-    def per_face(self) -> bool:
-        """True when ``albedo`` holds one colour per face (``[F, 3]``)."""
-        return self._albedo.dim() == 2
-
-    def face_albedo(self, num_faces: int) -> torch.Tensor:
-        """Albedo per face ``[num_faces, 3]`` (a broadcast view for a per-mesh colour)."""
-        if self.per_face:
-            if self._albedo.shape[0] != num_faces:
-                raise ValueError(
-                    f"albedo of material '{self.name}' has {self._albedo.shape[0]} rows but the mesh has "
-                    f"{num_faces} faces (per-face albedo must be [F, 3])"
-                )
-            return self._albedo
-        return self._albedo.unsqueeze(0).expand(num_faces, 3)
-
-    def __repr__(self) -> str:
-        kind = f"per-face [{self._albedo.shape[0]}, 3]" if self.per_face else str(self._albedo.tolist())
-        return f"Diffuse(name={self.name!r}, albedo={kind})"
+__all__ = ["Diffuse", "Mesh", "Scene", "SceneGeometry"]
 
 
-class Mesh:
+class Mesh(TriangleSet):
     """A triangle mesh with a material.
 
     Args:
         vertices: float ``[V, 3]`` world-space positions (float32 or float64; a tensor is kept
             as is so it may require grad or be a function of one).
         faces: integer ``[F, 3]`` vertex indices into ``vertices`` (stored as int64).
-        material: a :class:`Diffuse` (default: 0.5 grey). A per-face albedo must have ``F`` rows.
+        material: a :class:`~torchvec.materials.Diffuse`, ``RoughConductor``, ``Conductor``
+            or ``TwoSided`` (default: 0.5 grey Diffuse). Per-face parameters must have ``F`` rows.
         name: object name.
 
     Attributes:
         vertices, faces, material, name: may be replaced between renders; setters check them.
 
     Raises:
-        TypeError, ValueError: bad dtype/shape, NaN/inf, no faces, indices out of range.
+        TypeError, ValueError: bad dtype/shape, NaN/inf, no faces, indices out of range,
+            a material of the wrong type.
 
     Example:
         >>> v = torch.tensor([[0., 0, 0], [1, 0, 0], [0, 1, 0]])
@@ -100,76 +59,27 @@ class Mesh:
         1
     """
 
-    def __init__(self, vertices, faces, material: Diffuse | None = None, name: str = "mesh"):
+    def __init__(self, vertices, faces, material: Material | None = None, name: str = "mesh"):
         self.name = check_name(name, "Mesh")
-        self._vertices = as_float_tensor(vertices, "vertices", (None, 3))
-        self._faces = self._check_faces(faces, self._vertices.shape[0])
+        self._init_geometry(vertices, faces)
         self.material = Diffuse() if material is None else material
 
-    @staticmethod
-    def _check_faces(faces, num_vertices: int) -> torch.Tensor:
-        if not isinstance(faces, torch.Tensor):
-            try:
-                faces = torch.as_tensor(faces, dtype=torch.int64)
-            except (TypeError, ValueError, RuntimeError) as err:
-                raise TypeError(f"faces must be an integer tensor, got {type(faces).__name__}") from err
-        if faces.dtype.is_floating_point or faces.dtype.is_complex or faces.dtype == torch.bool:
-            raise TypeError(f"faces must be an integer tensor, got dtype {faces.dtype}")
-        if faces.dim() != 2 or faces.shape[1] != 3:
-            raise ValueError(f"faces must have shape [F, 3], got {list(faces.shape)}")
-        if faces.shape[0] == 0:
-            raise ValueError("faces is empty: a Mesh needs at least one triangle")
-        faces = faces.to("cpu", torch.int64)
-        lo, hi = int(faces.min()), int(faces.max())
-        if lo < 0 or hi >= num_vertices:
-            raise ValueError(
-                f"faces index out of range: indices span [{lo}, {hi}] but vertices has {num_vertices} rows"
-            )
-        return faces
-
     @property
-    def vertices(self) -> torch.Tensor:
-        return self._vertices
-
-    @vertices.setter
-    def vertices(self, value) -> None:
-        v = as_float_tensor(value, "vertices", (None, 3))
-        if int(self._faces.max()) >= v.shape[0]:
-            raise ValueError(f"vertices has {v.shape[0]} rows but faces index vertex {int(self._faces.max())}")
-        self._vertices = v
-
-    @property
-    def faces(self) -> torch.Tensor:
-        return self._faces
-
-    @faces.setter
-    def faces(self, value) -> None:
-        self._faces = self._check_faces(value, self._vertices.shape[0])
-
-    @property
-    def material(self) -> Diffuse:
+    def material(self) -> Material:
         return self._material
 
     @material.setter
     def material(self, value) -> None:
-        if not isinstance(value, Diffuse):
-            raise TypeError(f"material must be a torchvec.Diffuse, got {type(value).__name__}")
-        self._material = value
+        self._material = check_material(value, "material")
 
-    @property
-    def num_faces(self) -> int:
-        return self._faces.shape[0]
-
-    def triangles(self) -> torch.Tensor:
-        """World-space triangles ``[F, 3, 3]`` (differentiable gather of ``vertices``)."""
-        return self._vertices[self._faces]
+    def tensors(self) -> list[torch.Tensor]:
+        """The float tensors: vertices and the material's parameters."""
+        return [self._vertices] + self._material.tensors()
 
     def validate(self) -> None:
         """Re-check everything (tensors may have been edited in place since they were set)."""
-        as_float_tensor(self._vertices, f"vertices of mesh '{self.name}'", (None, 3))
-        self._check_faces(self._faces, self._vertices.shape[0])
-        as_float_tensor(self._material.albedo, f"albedo of mesh '{self.name}'", tuple(self._material.albedo.shape))
-        self._material.face_albedo(self.num_faces)
+        self._validate_geometry("mesh")
+        self._material.validate(self.num_faces)
 
     def __repr__(self) -> str:
         return (
@@ -178,12 +88,47 @@ class Mesh:
         )
 
 
+@dataclass
+class SceneGeometry:
+    """Every triangle of a scene in one table: meshes in order, then area lights.
+
+    Built fresh by :meth:`Scene.geometry` (at render time), so it reflects the current tensors.
+
+    Attributes:
+        triangles: float64 ``[F_all, 3, 3]`` world-space vertices, differentiable in every
+            mesh's and light's ``vertices``; winding kept (front = ``(v1-v0) x (v2-v0)``).
+        object_index: int64 ``[F_all]``: the object of each row, an index into
+            ``scene.meshes`` or ``len(scene.meshes) + i`` for ``scene.lights[i]``.
+        face_index: int64 ``[F_all]``: the face within that object.
+        emitter: int64 ``[F_all]``: ``i`` for rows of the area light ``scene.lights[i]``, else -1.
+        face_offsets: int64 ``[O + 1]`` with ``O = len(meshes) + len(lights)``: object ``o``
+            owns rows ``face_offsets[o]:face_offsets[o + 1]`` (point lights own none).
+        materials: ``O`` entries, the material of each object; None for an emit-only area
+            light and for point lights.
+        objects: ``O`` entries, the objects themselves (meshes, then lights).
+    """
+
+    triangles: torch.Tensor
+    object_index: torch.Tensor
+    face_index: torch.Tensor
+    emitter: torch.Tensor
+    face_offsets: torch.Tensor
+    materials: list
+    objects: list
+
+    @property
+    def num_faces(self) -> int:
+        return self.triangles.shape[0]
+
+
 class Scene:
     """Meshes, lights, one camera and a background colour.
 
     Args:
         meshes: a :class:`Mesh` or a sequence of them (at least one).
-        lights: light objects for shading modes; unused by ``mode="albedo"`` (kept as a tuple).
+        lights: a sequence of :class:`~torchvec.lights.AreaLight` / ``PointLight`` (kept as a
+            tuple). Area lights are geometry too: ``mode="albedo"`` draws them with their
+            material's colour (black when they have none).
         camera: the :class:`~torchvec.camera.Camera` to render from (keyword).
         background: float ``[3]`` RGB seen where no surface is (default black). Tensor kept as
             is, so it may require grad.
@@ -191,6 +136,9 @@ class Scene:
 
     Attributes:
         meshes (list), lights (tuple), camera, background, name: may be replaced between renders.
+
+    Raises:
+        TypeError, ValueError: no mesh, an entry of the wrong type, a bad background.
 
     Example:
         >>> cam = Camera.look_at(torch.tensor([0., 0, 3]), torch.zeros(3), torch.tensor([0., 1, 0]),
@@ -211,7 +159,7 @@ class Scene:
     ):
         self.name = check_name(name, "Scene")
         self.meshes = meshes
-        self.lights = tuple(lights)
+        self.lights = lights
         self.camera = camera
         self.background = background
 
@@ -235,6 +183,23 @@ class Scene:
         self._meshes = value
 
     @property
+    def lights(self) -> tuple:
+        return self._lights
+
+    @lights.setter
+    def lights(self, value) -> None:
+        if isinstance(value, (AreaLight, PointLight)):
+            value = (value,)
+        try:
+            value = tuple(value)
+        except TypeError as err:
+            raise TypeError(f"lights must be a sequence of AreaLight/PointLight, got {type(value).__name__}") from err
+        for i, light in enumerate(value):
+            if not isinstance(light, (AreaLight, PointLight)):
+                raise TypeError(f"lights[{i}] must be a torchvec.AreaLight or PointLight, got {type(light).__name__}")
+        self._lights = value
+
+    @property
     def camera(self) -> Camera:
         return self._camera
 
@@ -253,28 +218,63 @@ class Scene:
         self._background = as_float_tensor(value, "background", (3,))
 
     @property
+    def area_lights(self) -> list[AreaLight]:
+        """The :class:`~torchvec.lights.AreaLight` entries of ``lights``, in order."""
+        return [light for light in self._lights if isinstance(light, AreaLight)]
+
+    def objects(self) -> list:
+        """Meshes then lights: the objects that object indices and face offsets refer to."""
+        return [*self._meshes, *self._lights]
+
+    @property
     def num_faces(self) -> int:
-        """Total number of faces over all meshes."""
-        return sum(m.num_faces for m in self._meshes)
+        """Total number of faces over all meshes and area lights (the global faces)."""
+        return sum(o.num_faces for o in self.objects() if isinstance(o, TriangleSet))
 
     def face_offsets(self) -> torch.Tensor:
-        """int64 ``[M + 1]``: mesh ``m`` owns global faces ``offsets[m]:offsets[m+1]``."""
-        counts = torch.tensor([0] + [m.num_faces for m in self._meshes], dtype=torch.int64)
-        return torch.cumsum(counts, 0)
+        """int64 ``[O + 1]``: object ``o`` (meshes then lights) owns global faces
+        ``offsets[o]:offsets[o+1]``; without lights, ``[M + 1]`` over the meshes."""
+        counts = [o.num_faces if isinstance(o, TriangleSet) else 0 for o in self.objects()]
+        return torch.cumsum(torch.tensor([0] + counts, dtype=torch.int64), 0)
+
+    def geometry(self) -> SceneGeometry:
+        """All triangles of the meshes, then of the area lights, with their origin.
+
+        Returns:
+            :class:`SceneGeometry` (float64 triangles, differentiable in the vertices).
+        """
+        objects = self.objects()
+        num_meshes = len(self._meshes)
+        tris, obj, face, emitter = [], [], [], []
+        for o, item in enumerate(objects):
+            if not isinstance(item, TriangleSet):
+                continue
+            f = item.num_faces
+            tris.append(item.triangles().to(torch.float64))
+            obj.append(torch.full((f,), o, dtype=torch.int64))
+            face.append(torch.arange(f, dtype=torch.int64))
+            emitter.append(torch.full((f,), o - num_meshes if o >= num_meshes else -1, dtype=torch.int64))
+        materials = [getattr(item, "material", None) for item in objects]
+        return SceneGeometry(
+            torch.cat(tris), torch.cat(obj), torch.cat(face), torch.cat(emitter), self.face_offsets(), materials, objects
+        )
 
     def validate(self) -> None:
-        """Re-check every mesh, the camera and the background."""
-        for m in self._meshes:
-            m.validate()
+        """Re-check every mesh, light, the camera and the background."""
+        for item in self.objects():
+            item.validate()
         self._camera.validate()
         as_float_tensor(self._background, "background", (3,))
 
     def float_dtype(self) -> torch.dtype:
         """float64 if any float input of the scene is float64, else float32."""
         tensors = [self._background, *self._camera.tensors()]
-        for m in self._meshes:
-            tensors += [m.vertices, m.material.albedo]
+        for item in self.objects():
+            tensors += item.tensors()
         return torch.float64 if any(t.dtype == torch.float64 for t in tensors) else torch.float32
 
     def __repr__(self) -> str:
-        return f"Scene(name={self.name!r}, meshes={[m.name for m in self._meshes]}, camera={self._camera.name!r})"
+        return (
+            f"Scene(name={self.name!r}, meshes={[m.name for m in self._meshes]}, "
+            f"lights={[light.name for light in self._lights]}, camera={self._camera.name!r})"
+        )
