@@ -133,9 +133,12 @@ class Scene:
         background: float ``[3]`` RGB seen where no surface is (default black). Tensor kept as
             is, so it may require grad.
         name: object name.
+        metadata: free-form dict about where the scene came from (``load_mitsuba`` records
+            the source file, parameters, integrator and sampler there); copied.
 
     Attributes:
-        meshes (list), lights (tuple), camera, background, name: may be replaced between renders.
+        meshes (list), lights (tuple), camera, background, name, metadata: may be replaced
+            between renders.
 
     Raises:
         TypeError, ValueError: no mesh, an entry of the wrong type, a bad background.
@@ -156,8 +159,10 @@ class Scene:
         camera: Camera,
         background=(0.0, 0.0, 0.0),
         name: str = "scene",
+        metadata: dict | None = None,
     ):
         self.name = check_name(name, "Scene")
+        self.metadata = dict(metadata or {})
         self.meshes = meshes
         self.lights = lights
         self.camera = camera
