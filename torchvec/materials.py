@@ -215,7 +215,8 @@ class RoughConductor(Material):
 
     def __repr__(self) -> str:
         a = f"per-face [{self._alpha.shape[0]}]" if self._alpha.dim() else str(float(self._alpha))
-        return f"RoughConductor(name={self.name!r}, alpha={a}, specular_reflectance={self._specular.tolist() if self._specular.dim() == 1 else 'per-face'})"
+        spec = self._specular.tolist() if self._specular.dim() == 1 else f"per-face [{self._specular.shape[0]}, 3]"
+        return f"RoughConductor(name={self.name!r}, alpha={a}, specular_reflectance={spec})"
 
 
 class Conductor(Material):
@@ -261,7 +262,7 @@ class Conductor(Material):
         self.face_specular(num_faces)
 
     def __repr__(self) -> str:
-        s = self._specular.tolist() if self._specular.dim() == 1 else "per-face"
+        s = self._specular.tolist() if self._specular.dim() == 1 else f"per-face [{self._specular.shape[0]}, 3]"
         return f"Conductor(name={self.name!r}, specular_reflectance={s})"
 
 
