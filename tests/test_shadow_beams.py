@@ -345,6 +345,32 @@ def test_opcheck_ops():
                            hits.offsets, hits.indices))
 
 
+def test_scene_geometry_of_meshes_and_lights():
+    # Part A's SceneGeometry feeds this function directly: a ground mesh, an occluding
+    # box, a point light (no faces, a gap in the light indices) and two area lights.
+    import torchvec
+
+    ground = torchvec.Mesh([[-3.0, -3, 0], [3.0, -3, 0], [3.0, 3, 0], [-3.0, 3, 0]], [[0, 1, 2], [0, 2, 3]], name="ground")
+    b = box(-0.2, 0.2, -0.2, 0.2, 0.8, 1.0)
+    blocker = torchvec.Mesh(b.reshape(-1, 3), torch.arange(36).reshape(12, 3), name="blocker")
+    lights = [torchvec.PointLight([0.0, 0.0, 5.0]),
+              torchvec.AreaLight([[-1.0, -1, 2], [1.0, -1, 2], [1.0, 1, 2], [-1.0, 1, 2]], [[0, 2, 1], [0, 3, 2]]),
+              torchvec.AreaLight([[2.0, -0.5, 1.5], [2.5, -0.5, 1.5], [2.5, 0.5, 1.5]], [[0, 2, 1]])]
+    cam = torchvec.Camera.look_at([0.0, -5, 3], [0.0, 0, 0], [0.0, 0, 1], fov=40.0, width=8, height=8)
+    geo = torchvec.Scene([ground, blocker], lights, camera=cam).geometry()
+    pts = torch.tensor([[0.1, 0.0, 0.0], [1.5, 0.2, 0.0]], dtype=F64)
+    nrm = torch.tensor([UP, UP], dtype=F64)
+    own = torch.tensor([0, 1])
+    lp = visible_light_polygons(geo.triangles, geo.emitter, pts, nrm, own)
+    assert set(lp.light.tolist()) == {1, 2}
+    assert torch.all(geo.emitter[lp.face] == lp.light)
+    e = irradiance(select(lp, lp.light == 1), nrm)
+    lxy = np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]], dtype=np.float64)
+    for k in range(2):
+        ref = layered_visible_form_factor(lxy, 2.0, b.numpy(), pts[k].numpy())
+        assert abs(float(e[k]) - ref) < 1e-9
+
+
 def test_bvh_argument_matches_internal():
     tris = torch.cat([quad(-1, 1, -1, 1, 2.0), box(-0.2, 0.2, -0.2, 0.2, 0.8, 1.0)])
     emitter = torch.tensor([0, 0] + [-1] * 12)
