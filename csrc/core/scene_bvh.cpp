@@ -28,6 +28,9 @@ constexpr int kLeafDirect = 4;     // ranges this small become leaves without SA
 constexpr float kTraversal = 1.0f;  // node visit cost in units of one triangle test
 constexpr int kMaxPlanes = kMaxWindowCorners + 2;
 constexpr int kBeamChunk = 32;      // beams per parallel work item
+// Below this many beams the query runs on the calling thread: waking an OpenMP team costs
+// more than a few chunks of work on a loaded machine (measured ~16 ms for a tiny batch).
+constexpr std::int64_t kSerialBelowBeams = 4 * kBeamChunk;
 // Outward plane margin relative to R (header): ~2^20 times the rounding of a plane test.
 constexpr double kMarginScale = 1.0 / 4294967296.0;  // 2^-32
 // Relative tolerance (an angle) of the window convexity check, ~2^12 roundings.
@@ -466,7 +469,7 @@ void SceneBvh::query(const BeamBatch& beams, FrustumHits& out) const {
   std::vector<std::int64_t> chunk_bad(chunks, -1);
 
 #ifdef TORCHVEC_WITH_OPENMP
-#pragma omp parallel for schedule(dynamic, 1)
+#pragma omp parallel for schedule(dynamic, 1) if (beams.count >= kSerialBelowBeams)
 #endif
   for (std::int64_t ch = 0; ch < chunks; ++ch) {
     thread_local std::vector<std::pair<std::int32_t, std::uint64_t>> stack;
