@@ -9,6 +9,7 @@ from .api_render import *  # noqa: F401,F403  (scene model, camera, render, Rend
 from .api_render import __all__ as _render_all
 from .integrals import polygon_areas
 from .pixel_beams import PixelPolygons, pixel_polygons
+from .rebuild import rebuild_vertices
 from .scene_bvh import FrustumHits, SceneBVH, frustum_query
 from .vectorize import FIXED_POINT_SCALE, VisiblePolygons, vectorize
 
@@ -21,6 +22,7 @@ __all__ = [
     "FrustumHits",
     "frustum_query",
     "polygon_areas",
+    "rebuild_vertices",
     "provenance",
     "FIXED_POINT_SCALE",
     *_render_all,

@@ -6,7 +6,8 @@ visible polygons. Paper §5.5: derivatives come from differentiating that expres
 the split is explicit: the C++ op (``torchvec.pixel_beams.pixel_polygons``) decides the
 *topology* on detached input and reports each vertex's provenance; torch rebuilds the
 vertices from provenance on the differentiable NDC triangles
-(``torchvec.provenance.recompute_vertices``), integrates areas with an analytic backward
+(``torchvec.rebuild.rebuild_vertices``, a fused C++ kernel computing what
+``torchvec.provenance.recompute_vertices`` computes), integrates areas with an analytic backward
 (``torchvec.integrals.polygon_areas``) and scatters them into pixels. One backward pass gives
 the gradient with respect to every vertex, albedo and camera parameter at once.
 
@@ -31,6 +32,7 @@ from .pixel_beams import pixel_polygons
 from .projection import ProjectedTriangles, project_scene
 # _lines: the one definition of a provenance line's coefficients (torchvec.provenance).
 from .provenance import CROSSING, WINDOW_CORNER, _lines, recompute_vertices
+from .rebuild import rebuild_vertices
 from .scene import Scene
 
 __all__ = ["ProvenanceMismatchWarning", "RenderResult", "Renderer", "render"]
@@ -116,7 +118,7 @@ def _rebuild_vertices(polys, tris: torch.Tensor, window: torch.Tensor, pixel_siz
     as a harmless window corner, so that no NaN can leak into the backward pass.
     """
     prov = polys.provenance
-    rebuilt = recompute_vertices(prov, tris, window, grid=polys.grid)
+    rebuilt = rebuild_vertices(prov, tris, window, grid=polys.grid)
     engine = polys.vertices.to(rebuilt.dtype)
     err = (rebuilt.detach() - engine).abs().amax(1)
     suspect = (~(err <= PROVENANCE_TOLERANCE)).nonzero().squeeze(1)  # NaN is suspect too
@@ -146,7 +148,7 @@ def _rebuild_vertices(polys, tris: torch.Tensor, window: torch.Tensor, pixel_siz
         # torch.where sends it into NaN (0/0) upstream: rebuild once more without it.
         prov = prov.clone()
         prov[bad_rows] = torch.tensor([WINDOW_CORNER, 0, -1, -1, -1, -1, -1], dtype=prov.dtype)
-        rebuilt = recompute_vertices(prov, tris, window, grid=polys.grid)
+        rebuilt = rebuild_vertices(prov, tris, window, grid=polys.grid)
     return torch.where(bad.unsqueeze(1), engine, rebuilt)
 
 
