@@ -106,3 +106,13 @@ def polygon_areas(vertices: torch.Tensor, offsets: torch.Tensor) -> torch.Tensor
         if bad:
             raise ValueError(f"offsets must rise from 0 to the vertex count {vertices.shape[0]} without decreasing")
     return _PolygonAreas.apply(vertices, offsets)
+
+
+@torch.library.register_fake("torchvec::polygon_areas")
+def _polygon_areas_fake(vertices, offsets):
+    return vertices.new_empty((offsets.shape[0] - 1,))
+
+
+@torch.library.register_fake("torchvec::polygon_areas_backward")
+def _polygon_areas_backward_fake(vertices, offsets, grad_areas):
+    return torch.empty_like(vertices)
