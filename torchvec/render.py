@@ -106,6 +106,15 @@ def _distance_to_named_lines(prov, points, tris, window, grid):
     return out
 
 
+def _row_error(rebuilt: torch.Tensor, engine: torch.Tensor, chunk: int = 1 << 20) -> torch.Tensor:
+    """``max |rebuilt - engine|`` per row ``[V]`` (NaN stays NaN), a chunk of rows at a time so
+    that no ``[V, 2]`` temporaries are made (tens of millions of vertices on big scenes)."""
+    out = torch.empty(rebuilt.shape[0], dtype=rebuilt.dtype)
+    for s in range(0, rebuilt.shape[0], chunk):
+        torch.amax((rebuilt[s : s + chunk] - engine[s : s + chunk]).abs(), 1, out=out[s : s + chunk])
+    return out
+
+
 def _rebuild_vertices(polys, tris: torch.Tensor, window: torch.Tensor, pixel_size: float) -> torch.Tensor:
     """Polygon vertices rebuilt from provenance on the differentiable triangles.
 
@@ -120,7 +129,7 @@ def _rebuild_vertices(polys, tris: torch.Tensor, window: torch.Tensor, pixel_siz
     prov = polys.provenance
     rebuilt = rebuild_vertices(prov, tris, window, grid=polys.grid)
     engine = polys.vertices.to(rebuilt.dtype)
-    err = (rebuilt.detach() - engine).abs().amax(1)
+    err = _row_error(rebuilt.detach(), engine)
     suspect = (~(err <= PROVENANCE_TOLERANCE)).nonzero().squeeze(1)  # NaN is suspect too
     if suspect.numel() == 0:
         return rebuilt
