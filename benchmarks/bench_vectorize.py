@@ -4,7 +4,8 @@ For the 100k-triangle dragon, copies simplified by vertex clustering, and copies
 subdivided 4x and 16x (to 1.6M triangles), it times one insertion of every triangle
 into one beam on one core, reports triangles per second and polygons out, and fits the
 exponent of time against triangle count in log-log. It also compares merge_convex on and
-off, split_penetrating on and off, and random against mesh insertion order.
+off, split_penetrating on and off, and the default front-to-back insertion against mesh
+and random order.
 
 Targets (issue 2): exponent <= 1.1 and >= 1M inserted triangles per second on one core.
 
@@ -255,10 +256,11 @@ def main(argv=None) -> int:
             tri = torch.from_numpy(perspective(v, f))
         perm = torch.from_numpy(np.random.default_rng(0).permutation(tri.shape[0]))
         cases = [
-            ("default (split on, merge off, mesh order)", tri, {}),
+            ("default (split on, merge off, depth order)", tri, {}),
             ("merge_convex=True", tri, {"merge_convex": True}),
             ("split_penetrating=False", tri, {"split_penetrating": False}),
-            ("random insertion order", tri[perm], {}),
+            ("mesh order (insertion_order='given')", tri, {"insertion_order": "given"}),
+            ("random order (insertion_order='given')", tri[perm], {"insertion_order": "given"}),
         ]
         for name, t, kw in tqdm(cases, desc="variants", unit="case"):
             best, times, polys, area = time_vectorize(t, repeats, **kw)

@@ -51,9 +51,11 @@ def test_bunny_in_one_beam(bunny, projection):
     # Much of the bunny is hidden behind itself: the back must not show through.
     assert (per_tri == 0).sum() > n // 4
 
-    # Insertion order: a random shuffle gives every triangle the same visible area.
+    # Insertion order: a random shuffle, inserted as given rather than front to back, gives
+    # every triangle the same visible area.
     perm = np.random.default_rng(0).permutation(n)
-    again = torchvec.vectorize(torch.from_numpy(tri[perm])).visible_area_per_triangle(n).numpy()
+    again = torchvec.vectorize(torch.from_numpy(tri[perm]), insertion_order="given").visible_area_per_triangle(n)
+    again = again.numpy()
     got = np.empty(n)
     got[perm] = again
     err = np.abs(got - per_tri)

@@ -286,7 +286,8 @@ def test_huge_coordinates(huge):
         want = np.concatenate([[want[0] + want[1]], want[2:]])
         np.testing.assert_allclose(got, want, atol=1e-6)
         perm = [2, 0, 1]
-        again = torchvec.vectorize(_t(np.asarray(tri)[perm])).visible_area_per_triangle(3).numpy()
+        again = torchvec.vectorize(_t(np.asarray(tri)[perm]), insertion_order="given")
+        again = again.visible_area_per_triangle(3).numpy()
         np.testing.assert_allclose(again, got[perm], atol=1e-6)
 
 

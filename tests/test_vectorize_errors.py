@@ -107,6 +107,11 @@ def test_exception_window(case):
         torchvec.vectorize(_tri(), window=make())
 
 
+def test_exception_insertion_order():
+    with pytest.raises(ValueError, match="insertion_order"):
+        torchvec.vectorize(_tri(), insertion_order="random")
+
+
 def test_exception_window_for_no_triangles():
     # The window is checked even when there is nothing to insert.
     with pytest.raises(ValueError, match="window"):

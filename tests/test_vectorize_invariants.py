@@ -35,12 +35,14 @@ def test_invariants(scene, merge):
 
 @pytest.mark.parametrize("scene", SCENES, ids=IDS)
 def test_insertion_order_independent(scene):
+    # The default inserts front to back whatever the input order; "given" takes the input
+    # order as it is, so random permutations exercise arbitrary insertion orders.
     n = len(scene.triangles)
     base = _run(scene).visible_area_per_triangle(n).numpy()
     rng = np.random.default_rng(len(scene.name) + n)
-    for _ in range(2):
-        perm = rng.permutation(n)
-        vis = _run(scene, triangles=scene.triangles[perm])
+    for k in range(3):
+        perm = np.arange(n) if k == 0 else rng.permutation(n)
+        vis = _run(scene, triangles=scene.triangles[perm], insertion_order="given")
         assert_valid(vis, n, scene.window_area, overlaps=False)
         # Triangle perm[k] was inserted as k: map its area back to its original index.
         got = np.empty(n)

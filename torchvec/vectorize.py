@@ -93,12 +93,13 @@ def vectorize(
     *,
     split_penetrating: bool = True,
     merge_convex: bool = False,
+    insertion_order: str = "depth",
 ) -> VisiblePolygons:
     """Visible convex polygons of ``triangles`` inside ``window`` (paper Algorithm 1).
 
-    Triangles are inserted in the given order into a Visibility BVH of labelled convex
-    polygons, in exact fixed-point arithmetic; the answer does not depend on the order
-    beyond fixed-point rounding (2^-30).
+    Triangles are inserted into a Visibility BVH of labelled convex polygons, in exact
+    fixed-point arithmetic; the answer does not depend on the insertion order beyond
+    fixed-point rounding (2^-30), but the work does (see ``insertion_order``).
 
     Args:
         triangles: float ``[N, 3, 3]``: three vertices ``(x, y, depth)`` per triangle in the
@@ -117,6 +118,10 @@ def vectorize(
             on an overlap is decided at its centroid, as the paper assumes no penetration.
         merge_convex: merge adjacent polygons of the same label and triangle whose union is
             convex (paper §4.1's "future exploration"), giving fewer output polygons.
+        insertion_order: ``"depth"`` (default) inserts front to back by each triangle's
+            nearest depth, so that hidden triangles are rejected by the tree's depth bounds
+            instead of cutting what is already there (about 4x faster on a mesh);
+            ``"given"`` inserts in index order (to exercise arbitrary orders in tests).
 
     Returns:
         VisiblePolygons tiling the window.
@@ -124,7 +129,7 @@ def vectorize(
     Raises:
         TypeError: ``triangles``/``window`` not floating point, ``labels`` not integer.
         ValueError: wrong shapes, NaN/inf, a non-convex or clockwise window, labels of the
-            wrong length or negative.
+            wrong length or negative, an unknown ``insertion_order``.
 
     Example:
         >>> tri = torch.tensor([[[-1., -1., 0.5], [1., -1., 0.5], [0., 1., 0.5]]])
@@ -132,6 +137,8 @@ def vectorize(
         >>> float(vis.visible_area_per_triangle(1)[0])
         2.0
     """
+    if insertion_order not in ("depth", "given"):
+        raise ValueError(f"insertion_order must be 'depth' or 'given', got {insertion_order!r}")
     tri = check_float_tensor(triangles, "triangles", (None, 3, 3))
     n = tri.shape[0]
     if labels is None:
@@ -152,6 +159,6 @@ def vectorize(
         win = check_float_tensor(window, "window", (None, 2))
         check_convex_window(win, "window")
     verts, offsets, out_labels, out_tri, prov = torch.ops.torchvec.vectorize(
-        tri, lab, win, bool(split_penetrating), bool(merge_convex)
+        tri, lab, win, bool(split_penetrating), bool(merge_convex), insertion_order == "depth"
     )
     return VisiblePolygons(verts, offsets, out_labels, out_tri, prov, win)

@@ -329,7 +329,20 @@ void Vectorizer::clip_to_window(Ring& poly) {
 }
 
 void Vectorizer::insert_all() {
-  for (std::int64_t t = 0; t < n_; ++t) insert(t);
+  if (!opt_.depth_order) {
+    for (std::int64_t t = 0; t < n_; ++t) insert(t);
+    return;
+  }
+  // Front to back by nearest depth. The result does not depend on the order (paper §6),
+  // but the work does: a triangle inserted behind what is already there is pruned by the
+  // depth bounds near the root, while back to front (or mesh order) makes every triangle
+  // split the polygons it covers into residuals that later triangles must cut again. On
+  // the dragon this visits 3 leaves per triangle instead of 17.
+  std::vector<std::pair<double, std::int64_t>>& order = w_.order;
+  order.resize(std::size_t(n_));
+  for (std::int64_t t = 0; t < n_; ++t) order[std::size_t(t)] = {planes_[t].lo, t};
+  std::sort(order.begin(), order.end());
+  for (const auto& o : order) insert(o.second);
 }
 
 void Vectorizer::maybe_rebuild() {

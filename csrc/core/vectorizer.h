@@ -7,6 +7,7 @@
 #pragma once
 
 #include <cstdint>
+#include <utility>
 #include <vector>
 
 #include "convex_polygon.h"
@@ -18,6 +19,7 @@ namespace tv {
 struct VectorizeOptions {
   bool split_penetrating = true;  // split overlaps along the line where depth planes meet
   bool merge_convex = false;      // merge same-label, same-triangle neighbours whose union is convex
+  bool depth_order = true;        // insert_all goes front to back (fast) instead of in index order
 };
 
 // Ragged output, ready to be copied into tensors.
@@ -37,6 +39,8 @@ class Vectorizer {
   void reset(const double* window, int num_corners, const double* triangles, const std::int64_t* labels,
              std::int64_t num_triangles, VectorizeOptions options);
   void insert(std::int64_t triangle);
+  // Every triangle: front to back by nearest depth (the fastest order), or in index order
+  // when options.depth_order is false. Any order gives the same visible areas.
   void insert_all();
   void emit(VectorizeOutput& out) const;
   // Visible polygons as rings with owner, for callers that post-process in fixed point.
@@ -80,6 +84,7 @@ class Vectorizer {
     std::vector<Ring> residuals;
     std::vector<Point> cut_a, cut_b;
     std::vector<detail::Cut> cuts_a, cuts_b;
+    std::vector<std::pair<double, std::int64_t>> order;  // insertion order of insert_all
   } w_;
   std::int64_t leaves_at_rebuild_ = 0;
 

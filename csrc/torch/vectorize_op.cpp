@@ -13,7 +13,8 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor> vectorize
                                                                                  const at::Tensor& labels,
                                                                                  const at::Tensor& window,
                                                                                  bool split_penetrating,
-                                                                                 bool merge_convex) {
+                                                                                 bool merge_convex,
+                                                                                 bool depth_order) {
   check_cpu_contiguous(triangles, at::kDouble, "triangles");
   check_cpu_contiguous(labels, at::kLong, "labels");
   check_cpu_contiguous(window, at::kDouble, "window");
@@ -27,6 +28,7 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor> vectorize
   tv::VectorizeOptions options;
   options.split_penetrating = split_penetrating;
   options.merge_convex = merge_convex;
+  options.depth_order = depth_order;
   engine.reset(window.data_ptr<double>(), int(window.size(0)), triangles.data_ptr<double>(),
                labels.data_ptr<std::int64_t>(), triangles.size(0), options);
   engine.insert_all();
@@ -39,7 +41,8 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor> vectorize
 
 TORCH_LIBRARY_FRAGMENT(torchvec, m) {
   m.def(
-      "vectorize(Tensor triangles, Tensor labels, Tensor window, bool split_penetrating, bool merge_convex) -> "
+      "vectorize(Tensor triangles, Tensor labels, Tensor window, bool split_penetrating, bool merge_convex, "
+      "bool depth_order) -> "
       "(Tensor vertices, Tensor offsets, Tensor labels, Tensor triangle, Tensor provenance)");
 }
 
