@@ -3,6 +3,8 @@
 // visible, and recording where every vertex came from.
 #include "vectorizer.h"
 
+#include "edge_lines.h"
+
 #include <algorithm>
 #include <cmath>
 #include <limits>
@@ -55,50 +57,7 @@ void Vectorizer::reset(const double* window, int num_corners, const double* tria
   }
   depth_tol_ = kDepthTolerance * std::max(zscale, 1e-300);
 
-  canon_.resize(3 * n_);
-  {
-    struct Key {
-      double x0, y0, x1, y1;
-      bool operator==(const Key& o) const { return x0 == o.x0 && y0 == o.y0 && x1 == o.x1 && y1 == o.y1; }
-    };
-    struct KeyHash {
-      std::size_t operator()(const Key& k) const {
-        std::hash<double> h;
-        return h(k.x0) ^ (h(k.y0) * 3) ^ (h(k.x1) * 7) ^ (h(k.y1) * 13);
-      }
-    };
-    std::unordered_map<Key, std::int32_t, KeyHash> seen;
-    seen.reserve(std::size_t(3 * n_));
-    for (std::int64_t t = 0; t < n_; ++t) {
-      const double* v = tri_ + 9 * t;
-      for (int e = 0; e < 3; ++e) {
-        const std::int32_t id = std::int32_t(3 * t + e);
-        double x0 = v[3 * e], y0 = v[3 * e + 1], x1 = v[3 * ((e + 1) % 3)], y1 = v[3 * ((e + 1) % 3) + 1];
-        canon_[id] = id;
-        const bool in_guard = std::fabs(x0) <= kGuard && std::fabs(y0) <= kGuard && std::fabs(x1) <= kGuard &&
-                              std::fabs(y1) <= kGuard;
-        if (in_guard) {
-          const Point p{to_fixed(x0), to_fixed(y0)}, q{to_fixed(x1), to_fixed(y1)};
-          bool on_window = false;
-          for (int w = 0; w < k_ && !on_window && p != q; ++w) {
-            const Point& a = window_[w];
-            const Point& b = window_[(w + 1) % k_];
-            if (orient(a, b, p) == 0 && orient(a, b, q) == 0) {
-              canon_[id] = window_line(w);
-              on_window = true;
-            }
-          }
-          if (on_window) continue;
-        }
-        if (x1 < x0 || (x1 == x0 && y1 < y0)) {
-          std::swap(x0, x1);
-          std::swap(y0, y1);
-        }
-        auto it = seen.emplace(Key{x0, y0, x1, y1}, id).first;
-        canon_[id] = it->second;
-      }
-    }
-  }
+  canonical_edge_lines(tri_, n_, window_, canon_);
 
   for (int g = 0; g < 4; ++g) guard_line_[g] = add_line(LineRec{kGuardSide, g, -1});
 

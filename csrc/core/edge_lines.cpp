@@ -1,0 +1,108 @@
+// Canonical edge lines: one pass over the edges with an open-addressing hash table (a
+// node-based std::unordered_map, one allocation per edge, cost a sixth of a whole
+// dragon run).
+#include "edge_lines.h"
+
+#include <cmath>
+#include <cstring>
+
+namespace tv {
+
+namespace {
+
+// An edge's endpoints in lexicographic order, so both faces' copies compare equal. Adding
+// 0.0 turns -0.0 into +0.0: the two are equal coordinates, and the hash reads bits.
+struct EdgeKey {
+  double x0, y0, x1, y1;
+  EdgeKey(const double* p, const double* q) {
+    const bool swap = q[0] < p[0] || (q[0] == p[0] && q[1] < p[1]);
+    const double* a = swap ? q : p;
+    const double* b = swap ? p : q;
+    x0 = a[0] + 0.0, y0 = a[1] + 0.0, x1 = b[0] + 0.0, y1 = b[1] + 0.0;
+  }
+  bool operator==(const EdgeKey& o) const { return x0 == o.x0 && y0 == o.y0 && x1 == o.x1 && y1 == o.y1; }
+  // splitmix64 steps: mesh coordinates share most of their bits, a plain xor collides.
+  std::uint64_t hash() const {
+    std::uint64_t h = 0;
+    for (double v : {x0, y0, x1, y1}) {
+      std::uint64_t bits;
+      std::memcpy(&bits, &v, sizeof bits);
+      h ^= bits;
+      h ^= h >> 30;
+      h *= 0xbf58476d1ce4e5b9ull;
+      h ^= h >> 27;
+      h *= 0x94d049bb133111ebull;
+      h ^= h >> 31;
+    }
+    return h;
+  }
+};
+
+// Whether fixed-point p lies exactly on the line a -> b. A double evaluation decides
+// most cases: coordinates are at most 2^31, so each product is within 2^11 of exact.
+bool on_line(const Point& a, const Point& b, const Point& p) {
+  const double d = double(b.x - a.x) * double(p.y - a.y) - double(b.y - a.y) * double(p.x - a.x);
+  if (std::fabs(d) > 8192.0) return false;
+  return orient(a, b, p) == 0;
+}
+
+}  // namespace
+
+void canonical_edge_lines(const double* tri, std::int64_t n, const std::vector<Point>& window,
+                          std::vector<std::int32_t>& canon) {
+  const int k = int(window.size());
+  canon.resize(std::size_t(3 * n));
+  std::size_t cap = 16;
+  while (cap < std::size_t(6 * n)) cap <<= 1;  // load factor at most 1/2
+  // Slot: the hash's high 32 bits as a tag, then the id of the class's first edge + 1
+  // (0 = empty). The key itself is re-read from the triangles on a tag match.
+  std::vector<std::uint64_t> slots(cap, 0);
+  const std::size_t mask = cap - 1;
+  auto key_of = [&](std::int64_t id) {
+    const double* v = tri + 9 * (id / 3);
+    const int e = int(id % 3);
+    return EdgeKey(v + 3 * e, v + 3 * ((e + 1) % 3));
+  };
+  for (std::int64_t t = 0; t < n; ++t) {
+    const double* v = tri + 9 * t;
+    for (int e = 0; e < 3; ++e) {
+      const std::int64_t id = 3 * t + e;
+      const double* p = v + 3 * e;
+      const double* q = v + 3 * ((e + 1) % 3);
+      const bool in_guard =
+          std::fabs(p[0]) <= kGuard && std::fabs(p[1]) <= kGuard && std::fabs(q[0]) <= kGuard && std::fabs(q[1]) <= kGuard;
+      if (in_guard) {
+        const Point a{to_fixed(p[0]), to_fixed(p[1])}, b{to_fixed(q[0]), to_fixed(q[1])};
+        int on_window = -1;
+        for (int w = 0; w < k && on_window < 0 && a != b; ++w) {
+          const Point& c = window[w];
+          const Point& d = window[(w + 1) % k];
+          if (on_line(c, d, a) && on_line(c, d, b)) on_window = w;
+        }
+        if (on_window >= 0) {
+          canon[id] = std::int32_t(3 * n + on_window);
+          continue;
+        }
+      }
+      const EdgeKey key(p, q);
+      const std::uint64_t h = key.hash();
+      const std::uint64_t tag = h >> 32;
+      std::size_t s = std::size_t(h) & mask;
+      for (;; s = (s + 1) & mask) {
+        const std::uint64_t slot = slots[s];
+        if (slot == 0) {
+          slots[s] = (tag << 32) | std::uint64_t(id + 1);
+          canon[id] = std::int32_t(id);
+          break;
+        }
+        const std::int64_t first = std::int64_t(slot & 0xffffffffull) - 1;
+        if ((slot >> 32) == tag && key_of(first) == key) {
+          canon[id] = std::int32_t(first);
+          break;
+        }
+      }
+    }
+  }
+}
+
+}  // namespace tv
