@@ -301,7 +301,20 @@ void Vectorizer::insert_all() {
   order.resize(std::size_t(n_));
   for (std::int64_t t = 0; t < n_; ++t) order[std::size_t(t)] = {planes_[t].lo, t};
   std::sort(order.begin(), order.end());
-  for (const auto& o : order) insert(o.second);
+  // Depth order visits the per-triangle arrays at random: fetch a few triangles ahead, or
+  // a quarter of the time goes to waiting for their first cache lines.
+  constexpr std::size_t kAhead = 8;
+  for (std::size_t i = 0; i < order.size(); ++i) {
+    if (i + kAhead < order.size()) {
+      const std::int64_t next = order[i + kAhead].second;
+      __builtin_prefetch(tri_ + 9 * next);
+      __builtin_prefetch(tri_ + 9 * next + 8);
+      __builtin_prefetch(&planes_[std::size_t(next)]);
+      __builtin_prefetch(labels_ + next);
+      __builtin_prefetch(&canon_[std::size_t(3 * next)]);
+    }
+    insert(order[i].second);
+  }
 }
 
 void Vectorizer::maybe_rebuild() {
