@@ -63,7 +63,11 @@ void canonical_edge_lines(const double* tri, std::int64_t n, const std::vector<P
     const int e = int(id % 3);
     return EdgeKey(v + 3 * e, v + 3 * ((e + 1) % 3));
   };
+  constexpr std::int64_t kAhead = 16;  // triangles: the table is read at random, fetch early
   for (std::int64_t t = 0; t < n; ++t) {
+    if (t + kAhead < n) {
+      for (int e = 0; e < 3; ++e) __builtin_prefetch(&slots[std::size_t(key_of(3 * (t + kAhead) + e).hash()) & mask]);
+    }
     const double* v = tri + 9 * t;
     for (int e = 0; e < 3; ++e) {
       const std::int64_t id = 3 * t + e;
