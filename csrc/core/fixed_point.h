@@ -33,7 +33,15 @@ struct Point {
   bool operator<(const Point& o) const { return x < o.x || (x == o.x && y < o.y); }
 };
 
-inline i64 to_fixed(double u) { return i64(__builtin_llround(u * kScale)); }
+// round(u * kScale), halves away from zero: llround, inlined for the values the engine
+// meets (a libm call per coordinate showed in profiles); the library takes the rest.
+inline i64 to_fixed(double u) {
+  const double x = u * kScale;
+  if (!(x < 0x1p52 && x > -0x1p52)) return i64(__builtin_llround(x));
+  const i64 t = i64(x);            // toward zero
+  const double f = x - double(t);  // exact: |x| < 2^52
+  return t + (f >= 0.5) - (f <= -0.5);
+}
 inline double to_double(i64 u) { return double(u) * kInvScale; }
 
 // Twice the signed area of triangle (a, b, c); exact.
