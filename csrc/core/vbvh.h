@@ -5,8 +5,14 @@
 // below it (the "depth slab" the paper's §8 suggests). A triangle that starts behind that
 // depth is hidden in the whole subtree, so occluded triangles are rejected near the root
 // instead of being clipped against every leaf they overlap.
+//
+// Layout: an internal node holds both children's boxes and depth bounds (one cache line),
+// and a leaf is not a node but a polygon referenced from its parent. A query then loads
+// only the nodes it descends into, not every child it rejects: the traversal is bound by
+// memory latency, and this halves its loads.
 #pragma once
 
+#include <climits>
 #include <cstdint>
 #include <vector>
 
@@ -17,34 +23,38 @@ namespace tv {
 struct VisiblePolygon {
   Ring ring;
   std::int32_t owner;  // front-most input triangle, -1 for the uncovered window
-  std::int32_t node;   // leaf holding it
+  std::int32_t node;   // internal node holding it, Vbvh::kTreeRoot when it is the whole tree, -1 once removed
   double zmax;         // farthest depth of the owner's plane over the ring
 };
 
-struct VbvhNode {
-  Box box;
-  double zmax;
-  std::int32_t left, right, parent;
-  std::int32_t poly;  // >= 0 for a leaf
+// Child k of an internal node: child[k] >= 0 is an internal node, child[k] < 0 is the
+// polygon ~child[k]. Boxes are exact: coordinates inside the window fit in 32 bits.
+struct alignas(64) VbvhNode {
+  std::int32_t x0[2], y0[2], x1[2], y1[2];
+  double zmax[2];
+  std::int32_t child[2];
+  std::int32_t parent;  // -1 for the root
+  std::int32_t slot;    // which child of the parent it is
 };
 
 class Vbvh {
  public:
+  static constexpr std::int32_t kTreeRoot = INT32_MAX;
+
   void reset(Ring window, double window_zmax);
 
-  // Leaves whose box overlaps `box` and whose visible depth may be behind `zmin`.
-  void query(const Box& box, double zmin, std::vector<std::int32_t>& leaves) const;
+  // Polygons whose box overlaps `box` and whose visible depth may be behind `zmin`.
+  void query(const Box& box, double zmin, std::vector<std::int32_t>& polys) const;
 
-  // Replace a leaf by a balanced subtree of new polygons (paper Fig. 4). Returns the
-  // leaves made, in the order of `pieces`.
-  void replace(std::int32_t leaf, std::vector<VisiblePolygon>& pieces, std::vector<std::int32_t>* made);
-  // Remove a leaf; its sibling takes the parent's place.
-  void remove(std::int32_t leaf);
+  // Replace polygon `poly` by a balanced subtree of new polygons (paper Fig. 4). Appends
+  // to `made` the ids of the polygons made, in the order of `pieces`.
+  void replace(std::int32_t poly, std::vector<VisiblePolygon>& pieces, std::vector<std::int32_t>* made);
+  // Remove a polygon; its sibling takes the parent's place.
+  void remove(std::int32_t poly);
   // Distance from the root (for the merge heuristic: keep the leaf closest to the root).
-  int depth(std::int32_t node) const;
-  // Recompute boxes and depth bounds from `node` up to the root.
-  void refit(std::int32_t node);
-  void set_leaf(std::int32_t leaf, VisiblePolygon poly);
+  int depth(std::int32_t poly) const;
+  // Give polygon `poly` new contents in the same place, and refit the boxes above it.
+  void set_leaf(std::int32_t poly, VisiblePolygon contents);
   // Rebuild a balanced tree over the current leaves (median splits). Splits and merges
   // only ever replace leaves in place, so the tree deepens where the image is busy; a
   // rebuild whenever the leaf count has doubled keeps queries logarithmic at an
@@ -52,25 +62,29 @@ class Vbvh {
   void rebuild();
   std::int64_t leaf_count() const { return std::int64_t(polys_.size() - free_polys_.size()); }
 
-  const VbvhNode& node(std::int32_t i) const { return nodes_[i]; }
-  VisiblePolygon& poly_of_leaf(std::int32_t leaf) { return polys_[nodes_[leaf].poly]; }
+  VisiblePolygon& poly(std::int32_t id) { return polys_[id]; }
   const std::vector<VisiblePolygon>& polygons() const { return polys_; }
   bool alive(std::int32_t poly) const { return polys_[poly].node >= 0; }
-  std::int32_t root() const { return root_; }
 
  private:
   std::int32_t new_node();
   std::int32_t new_poly(VisiblePolygon&& p);
-  std::int32_t build_balanced(std::vector<std::int32_t>& ids, std::size_t lo, std::size_t hi, std::int32_t parent);
-  std::int32_t build(std::vector<VisiblePolygon>& pieces, std::size_t lo, std::size_t hi, std::int32_t parent,
-                     std::int32_t reuse, std::vector<std::int32_t>* made);
-  void fit_leaf(std::int32_t leaf);
-  void fit_internal(std::int32_t node);  // box and depth bound from the two children
+  // Make `ref` (a node, or ~polygon) child `slot` of `parent` (-1: the root), with its box.
+  void attach(std::int32_t parent, std::int32_t slot, std::int32_t ref, const Box& box, double zmax);
+  // Box and depth bound of everything under internal node `id`.
+  Box node_box(std::int32_t id, double& zmax) const;
+  // Propagate a change of node `id`'s children to the boxes above it.
+  void refit(std::int32_t id);
+  std::int32_t build_balanced(std::vector<std::int32_t>& ids, std::size_t lo, std::size_t hi, Box& box, double& zmax);
+  std::int32_t build(std::vector<VisiblePolygon>& pieces, std::size_t lo, std::size_t hi, std::vector<std::int32_t>* made,
+                     Box& box, double& zmax);
+  // Where polygon `poly` hangs: its parent (-1 for the root) and slot.
+  void location(std::int32_t poly, std::int32_t& parent, std::int32_t& slot) const;
 
   std::vector<VbvhNode> nodes_;
   std::vector<VisiblePolygon> polys_;
   std::vector<std::int32_t> free_nodes_, free_polys_;
-  std::int32_t root_ = -1;
+  std::int32_t root_ = 0;  // a node, or ~polygon
   mutable std::vector<std::int32_t> stack_;
   std::vector<Box> rebuild_boxes_;
 };

@@ -375,7 +375,7 @@ void Vectorizer::insert(std::int64_t t64) {
   }
 
   for (const std::int32_t leaf : leaves) {
-    const VisiblePolygon& host = tree_.poly_of_leaf(leaf);
+    const VisiblePolygon& host = tree_.poly(leaf);
     const std::int32_t old = host.owner;
     // Separating axes first, on the host as it is: most leaves a triangle's box meets
     // are disjoint from it, and are rejected here without copying or cutting anything.
