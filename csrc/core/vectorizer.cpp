@@ -390,6 +390,16 @@ void Vectorizer::insert(std::int64_t t64) {
       }
       separated = all_right;
     }
+    // Then the host's own edges: a host near a corner of the triangle is often cut off
+    // by none of the triangle's edges alone, and would be cut by two to learn that.
+    const std::size_t nh = host.ring.size();
+    for (std::size_t i = 0; i < nh && !separated; ++i) {
+      const Point& a = host.ring[i].p;
+      const Point& b = host.ring[i + 1 == nh ? 0 : i + 1].p;
+      bool all_right = true;
+      for (std::size_t j = 0; j < nt && all_right; ++j) all_right = cross(a, b, tri[j].p) <= 0;
+      separated = all_right;
+    }
     if (separated) continue;
     // Crossings made while cutting a host that ends up unchanged are never referenced:
     // forget them, so the provenance table grows with the output, not with the work.
