@@ -7,6 +7,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstring>
 #include <limits>
 #include <unordered_map>
 #include <utility>
@@ -297,23 +298,47 @@ void Vectorizer::insert_all() {
   // depth bounds near the root, while back to front (or mesh order) makes every triangle
   // split the polygons it covers into residuals that later triangles must cut again. On
   // the dragon this visits 3 leaves per triangle instead of 17.
-  std::vector<std::pair<double, std::int64_t>>& order = w_.order;
+  //
+  // Any order is correct, so the key is the nearest depth to 32 bits (its top bits in an
+  // order-preserving integer form: about 6 significant digits), and the sort two stable
+  // radix passes over (key, index) words, a third of the cost of std::sort (which
+  // small beams, like the primary renderer's tiles, keep: the passes clear 2^16 counts).
+  std::vector<std::uint64_t>& order = w_.order;
+  std::vector<std::uint64_t>& tmp = w_.order_tmp;
   order.resize(std::size_t(n_));
-  for (std::int64_t t = 0; t < n_; ++t) order[std::size_t(t)] = {planes_[t].lo, t};
-  std::sort(order.begin(), order.end());
+  tmp.resize(std::size_t(n_));
+  for (std::int64_t t = 0; t < n_; ++t) {
+    std::uint64_t bits;
+    std::memcpy(&bits, &planes_[t].lo, sizeof bits);
+    bits = (bits >> 63) ? ~bits : bits | (std::uint64_t(1) << 63);
+    order[std::size_t(t)] = (bits & 0xffffffff00000000ull) | std::uint64_t(t);
+  }
+  if (n_ < (1 << 14)) {
+    std::sort(order.begin(), order.end());
+  } else {
+    std::vector<std::uint32_t>& count = w_.radix_count;
+    for (int shift = 32; shift < 64; shift += 16) {
+      count.assign((1 << 16) + 1, 0);
+      for (const std::uint64_t o : order) ++count[((o >> shift) & 0xffff) + 1];
+      for (std::size_t d = 0; d < (1 << 16); ++d) count[d + 1] += count[d];
+      for (const std::uint64_t o : order) tmp[count[(o >> shift) & 0xffff]++] = o;
+      order.swap(tmp);
+    }
+  }
+  auto index = [&](std::size_t i) { return std::int64_t(order[i] & 0xffffffffull); };
   // Depth order visits the per-triangle arrays at random: fetch a few triangles ahead, or
   // a quarter of the time goes to waiting for their first cache lines.
   constexpr std::size_t kAhead = 8;
   for (std::size_t i = 0; i < order.size(); ++i) {
     if (i + kAhead < order.size()) {
-      const std::int64_t next = order[i + kAhead].second;
+      const std::int64_t next = index(i + kAhead);
       __builtin_prefetch(tri_ + 9 * next);
       __builtin_prefetch(tri_ + 9 * next + 8);
       __builtin_prefetch(&planes_[std::size_t(next)]);
       __builtin_prefetch(labels_ + next);
       __builtin_prefetch(&canon_[std::size_t(3 * next)]);
     }
-    insert(order[i].second);
+    insert(index(i));
   }
 }
 

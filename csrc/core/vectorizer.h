@@ -84,7 +84,8 @@ class Vectorizer {
     std::vector<Ring> residuals;
     std::vector<Point> cut_a, cut_b;
     std::vector<detail::Cut> cuts_a, cuts_b;
-    std::vector<std::pair<double, std::int64_t>> order;  // insertion order of insert_all
+    std::vector<std::uint64_t> order, order_tmp;  // insertion order of insert_all: (depth key, index)
+    std::vector<std::uint32_t> radix_count;
   } w_;
   std::int64_t leaves_at_rebuild_ = 0;
 
