@@ -98,7 +98,28 @@ void convex_hull(Ring& r) {
 
 }  // namespace
 
+namespace {
+// The common case, in one pass: no repeated point and a strict left turn at every
+// vertex, so there is nothing to drop and no hull to take. Returns -1 when the full
+// repair below must decide, else its answer (whether the area is positive).
+int convex_as_is(const Ring& r) {
+  const std::size_t n = r.size();
+  if (n < 3) return -1;
+  i128 area = 0;
+  for (std::size_t i = 0; i < n; ++i) {
+    const Point& a = r[i == 0 ? n - 1 : i - 1].p;
+    const Point& b = r[i].p;
+    const Point& c = r[i + 1 == n ? 0 : i + 1].p;
+    if (a == b || cross(a, b, c) <= 0) return -1;
+    area += i128(a.x) * b.y - i128(b.x) * a.y;
+  }
+  return area > 0 ? 1 : 0;
+}
+}  // namespace
+
 bool make_convex(Ring& r) {
+  const int as_is = convex_as_is(r);
+  if (as_is >= 0) return as_is == 1;
   // Repeated points (a crossing rounded onto an endpoint, or snapped to a corner). The
   // kept vertex takes the outgoing line of the last copy, which is the edge that leaves
   // the point, and the smallest provenance id, which is an exact corner when there is one.
