@@ -79,32 +79,32 @@ inline void assign_lines(const std::vector<Cut>& cuts, const Ring& in, std::int3
 
 template <class NewCrossing>
 void split_exact(const Ring& in, const std::vector<int>& s, const std::vector<i128>& c, std::int32_t cut_line,
-                 Ring& left, Ring& right, NewCrossing&& new_crossing, std::vector<detail::Cut>& lc,
-                 std::vector<detail::Cut>& rc) {
-  lc.clear();
-  rc.clear();
+                 Ring& left, Ring& right, NewCrossing&& new_crossing) {
+  // Written straight into the parts (this runs for every cut, the pixel cells' too):
+  // each vertex first takes the line of the input edge it starts, as in assign_lines, and
+  // a second pass gives the cut's line to the edges joining two points on the cut.
+  thread_local std::vector<char> l_on, r_on;
+  left.clear();
+  right.clear();
+  l_on.clear();
+  r_on.clear();
   const std::size_t n = in.size();
   for (std::size_t i = 0; i < n; ++i) {
     const std::size_t j = (i + 1 == n) ? 0 : i + 1;
     const Vertex& v = in[i];
-    if (s[i] >= 0) lc.push_back({v, std::int32_t(i), s[i] == 0});
-    if (s[i] <= 0) rc.push_back({v, std::int32_t(i), s[i] == 0});
+    if (s[i] >= 0) left.push_back(v), l_on.push_back(s[i] == 0);
+    if (s[i] <= 0) right.push_back(v), r_on.push_back(s[i] == 0);
     if (s[i] * s[j] < 0) {
-      Vertex x{crossing_point(v.p, in[j].p, c[i], c[j]), -1, -1};
+      Vertex x{crossing_point(v.p, in[j].p, c[i], c[j]), -1, v.line};
       x.prov = new_crossing(v.line, x.p);
-      lc.push_back({x, std::int32_t(i), true});
-      rc.push_back({x, std::int32_t(i), true});
+      left.push_back(x), l_on.push_back(true);
+      right.push_back(x), r_on.push_back(true);
     }
   }
-  detail::assign_lines(lc, in, cut_line, left);
-  detail::assign_lines(rc, in, cut_line, right);
-}
-
-template <class NewCrossing>
-void split_exact(const Ring& in, const std::vector<int>& s, const std::vector<i128>& c, std::int32_t cut_line,
-                 Ring& left, Ring& right, NewCrossing&& new_crossing) {
-  thread_local std::vector<detail::Cut> lc, rc;
-  split_exact(in, s, c, cut_line, left, right, new_crossing, lc, rc);
+  for (std::size_t k = 0, m = left.size(); k < m; ++k)
+    if (l_on[k] && l_on[k + 1 == m ? 0 : k + 1]) left[k].line = cut_line;
+  for (std::size_t k = 0, m = right.size(); k < m; ++k)
+    if (r_on[k] && r_on[k + 1 == m ? 0 : k + 1]) right[k].line = cut_line;
 }
 
 template <class NewCrossing>

@@ -447,8 +447,7 @@ void Vectorizer::insert(std::int64_t t64) {
         break;
       }
       split_exact(
-          cur, s, c, a.line, left, right, [&](std::int32_t edge, Point& p) { return snap(add_crossing(edge, a.line), p); },
-          w_.cuts_a, w_.cuts_b);
+          cur, s, c, a.line, left, right, [&](std::int32_t edge, Point& p) { return snap(add_crossing(edge, a.line), p); });
       if (make_convex(right)) residuals.push_back(std::move(right));
       cur.swap(left);
       overlap = make_convex(cur);

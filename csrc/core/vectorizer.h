@@ -83,7 +83,6 @@ class Vectorizer {
     std::vector<VisiblePolygon> pieces;
     std::vector<Ring> residuals;
     std::vector<Point> cut_a, cut_b;
-    std::vector<detail::Cut> cuts_a, cuts_b;
     std::vector<std::uint64_t> order, order_tmp;  // insertion order of insert_all: (depth key, index)
     std::vector<std::uint32_t> radix_count;
   } w_;
