@@ -169,16 +169,19 @@ def perspective(vertices, faces, fill: float = 0.95, distance: float = 2.5):
 
 
 def time_vectorize(tri, repeats: int, **kw):
-    """Best-of-``repeats`` wall time of one vectorize call, its polygon count and area sum."""
+    """Best-of-``repeats`` wall and CPU (this process) times of one vectorize call, its
+    polygon count and area sum. On a shared machine the CPU time is the per-core cost;
+    wall time also counts the time other processes held the core."""
     import torchvec
 
-    times = []
+    times, cpu = [], []
     vis = None
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         vis = torchvec.vectorize(tri, **kw)
         times.append(time.perf_counter() - t0)
-    return min(times), times, len(vis), float(vis.areas().sum())
+        cpu.append(time.process_time() - c0)
+    return min(times), times, min(cpu), cpu, len(vis), float(vis.areas().sum())
 
 
 def fit_exponent(ns, ts) -> float:
@@ -231,7 +234,7 @@ def main(argv=None) -> int:
     for size in tqdm(sizes, desc="sizes", unit="mesh"):
         v, f = mesh_for(size)
         tri = torch.from_numpy(perspective(v, f))
-        best, times, polys, area = time_vectorize(tri, repeats)
+        best, times, best_cpu, cpu, polys, area = time_vectorize(tri, repeats)
         rows.append(
             {
                 "size": size,
@@ -239,6 +242,9 @@ def main(argv=None) -> int:
                 "time_s": best,
                 "times_s": times,
                 "triangles_per_s": tri.shape[0] / best,
+                "cpu_s": best_cpu,
+                "cpu_times_s": cpu,
+                "triangles_per_cpu_s": tri.shape[0] / best_cpu,
                 "polygons": polys,
                 "area_sum": area,  # 4 when the output tiles the window: a sanity check
             }
@@ -247,6 +253,7 @@ def main(argv=None) -> int:
             keep["tri"] = tri
     exponent = fit_exponent([r["triangles"] for r in rows], [r["time_s"] for r in rows])
     rate = min(r["triangles_per_s"] for r in rows)
+    cpu_rate = min(r["triangles_per_cpu_s"] for r in rows)
 
     variants = []
     if not args.no_variants:
@@ -263,10 +270,11 @@ def main(argv=None) -> int:
             ("random order (insertion_order='given')", tri[perm], {"insertion_order": "given"}),
         ]
         for name, t, kw in tqdm(cases, desc="variants", unit="case"):
-            best, times, polys, area = time_vectorize(t, repeats, **kw)
+            best, times, best_cpu, cpu, polys, area = time_vectorize(t, repeats, **kw)
             variants.append(
                 {"case": name, "size": variant_size, "triangles": int(t.shape[0]), "time_s": best, "times_s": times,
-                 "triangles_per_s": t.shape[0] / best, "polygons": polys, "area_sum": area}
+                 "triangles_per_s": t.shape[0] / best, "cpu_s": best_cpu, "triangles_per_cpu_s": t.shape[0] / best_cpu,
+                 "polygons": polys, "area_sum": area}
             )
 
     out = {
@@ -281,6 +289,7 @@ def main(argv=None) -> int:
             "exponent_met": None if np.isnan(exponent) else bool(exponent <= EXPONENT_TARGET),
             "triangles_per_s_min": RATE_TARGET,
             "slowest_triangles_per_s": rate,
+            "slowest_triangles_per_cpu_s": cpu_rate,
             "rate_met": bool(rate >= RATE_TARGET),
         },
         "variants": variants,
@@ -288,21 +297,23 @@ def main(argv=None) -> int:
 
     print()
     print(f"torchvec.vectorize, dragon in one beam, {args.threads} thread(s), best of {repeats}")
-    print(f"{'size':>10} {'triangles':>10} {'time (s)':>9} {'tri/s/core':>11} {'polygons':>9} {'area sum':>12}")
+    print(f"{'size':>10} {'triangles':>10} {'time (s)':>9} {'tri/s/core':>11} {'cpu (s)':>8} {'tri/cpu-s':>10} {'polygons':>9} {'area sum':>12}")
     for r in rows:
-        print(f"{r['size']:>10} {r['triangles']:>10,} {r['time_s']:>9.3f} {r['triangles_per_s']:>11,.0f} {r['polygons']:>9,} {r['area_sum']:>12.9f}")
+        print(f"{r['size']:>10} {r['triangles']:>10,} {r['time_s']:>9.3f} {r['triangles_per_s']:>11,.0f} {r['cpu_s']:>8.3f} "
+              f"{r['triangles_per_cpu_s']:>10,.0f} {r['polygons']:>9,} {r['area_sum']:>12.9f}")
     if np.isnan(exponent):
         print("fitted exponent of time vs N: n/a (needs two sizes or more)")
     else:
         verdict = "met" if exponent <= EXPONENT_TARGET else "NOT met"
         print(f"fitted exponent of time vs N: {exponent:.3f}  (target <= {EXPONENT_TARGET}: {verdict})")
-    print(f"slowest rate: {rate:,.0f} triangles/s on one core  (target >= {RATE_TARGET:,.0f}: {'met' if rate >= RATE_TARGET else 'NOT met'})")
+    print(f"slowest rate: {rate:,.0f} triangles/s on one core  (target >= {RATE_TARGET:,.0f}: {'met' if rate >= RATE_TARGET else 'NOT met'}); "
+          f"{cpu_rate:,.0f} per CPU-second")
     if variants:
         print()
         print(f"options and order at {variant_size} ({variants[0]['triangles']:,} triangles)")
-        print(f"{'case':>42} {'time (s)':>9} {'tri/s/core':>11} {'polygons':>9} {'area sum':>12}")
+        print(f"{'case':>42} {'time (s)':>9} {'tri/s/core':>11} {'cpu (s)':>8} {'polygons':>9} {'area sum':>12}")
         for r in variants:
-            print(f"{r['case']:>42} {r['time_s']:>9.3f} {r['triangles_per_s']:>11,.0f} {r['polygons']:>9,} {r['area_sum']:>12.9f}")
+            print(f"{r['case']:>42} {r['time_s']:>9.3f} {r['triangles_per_s']:>11,.0f} {r['cpu_s']:>8.3f} {r['polygons']:>9,} {r['area_sum']:>12.9f}")
 
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(out, indent=2) + "\n")
