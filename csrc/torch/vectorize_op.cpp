@@ -23,6 +23,8 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor> vectorize
   TORCH_CHECK(labels.dim() == 1 && labels.size(0) == triangles.size(0), "labels must have shape [N]");
   TORCH_CHECK(window.dim() == 2 && window.size(1) == 2 && window.size(0) >= 3, "window must have shape [K, 2], K >= 3");
   TORCH_CHECK(triangles.size(0) < (std::int64_t(1) << 28), "too many triangles for one beam");
+  // The VBVH stores boxes in 32 bits, which holds for anything inside [-1, 1]^2.
+  TORCH_CHECK(window.abs().max().item<double>() <= 1.0 + 1e-12, "window must lie inside [-1, 1]^2");
 
   tv::Vectorizer engine;
   tv::VectorizeOptions options;
