@@ -440,7 +440,7 @@ void run_beam(const ShadowInputs& in, const ShadowBeams& beams, std::int64_t bi,
   const double margin = 1e-8 * zscale;
   const Vbvh& tree = engine.tree();
   for (const std::int64_t i : order) {
-    if (tree.node(tree.root()).zmax < nearest(i) - margin) break;
+    if (tree.zmax() < nearest(i) - margin) break;
     engine.insert(i);
   }
 

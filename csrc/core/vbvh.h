@@ -12,6 +12,7 @@
 // memory latency, and this halves its loads.
 #pragma once
 
+#include <algorithm>
 #include <climits>
 #include <cstdint>
 #include <vector>
@@ -62,6 +63,11 @@ class Vbvh {
   void rebuild();
   std::int64_t leaf_count() const { return std::int64_t(polys_.size() - free_polys_.size()); }
 
+  // Farthest visible depth over the whole window (the root's depth bound): a triangle
+  // whose nearest point is behind it is hidden everywhere.
+  double zmax() const {
+    return root_ < 0 ? polys_[~root_].zmax : std::max(nodes_[root_].zmax[0], nodes_[root_].zmax[1]);
+  }
   VisiblePolygon& poly(std::int32_t id) { return polys_[id]; }
   const std::vector<VisiblePolygon>& polygons() const { return polys_; }
   bool alive(std::int32_t poly) const { return polys_[poly].node >= 0; }
