@@ -13,7 +13,8 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor> vectorize
                                                                                  const at::Tensor& labels,
                                                                                  const at::Tensor& window,
                                                                                  bool split_penetrating,
-                                                                                 bool merge_convex) {
+                                                                                 bool merge_convex,
+                                                                                 bool depth_order) {
   check_cpu_contiguous(triangles, at::kDouble, "triangles");
   check_cpu_contiguous(labels, at::kLong, "labels");
   check_cpu_contiguous(window, at::kDouble, "window");
@@ -22,11 +23,14 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor> vectorize
   TORCH_CHECK(labels.dim() == 1 && labels.size(0) == triangles.size(0), "labels must have shape [N]");
   TORCH_CHECK(window.dim() == 2 && window.size(1) == 2 && window.size(0) >= 3, "window must have shape [K, 2], K >= 3");
   TORCH_CHECK(triangles.size(0) < (std::int64_t(1) << 28), "too many triangles for one beam");
+  // The VBVH stores boxes in 32 bits, which holds for anything inside [-1, 1]^2.
+  TORCH_CHECK(window.abs().max().item<double>() <= 1.0 + 1e-12, "window must lie inside [-1, 1]^2");
 
   tv::Vectorizer engine;
   tv::VectorizeOptions options;
   options.split_penetrating = split_penetrating;
   options.merge_convex = merge_convex;
+  options.depth_order = depth_order;
   engine.reset(window.data_ptr<double>(), int(window.size(0)), triangles.data_ptr<double>(),
                labels.data_ptr<std::int64_t>(), triangles.size(0), options);
   engine.insert_all();
@@ -39,7 +43,8 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor> vectorize
 
 TORCH_LIBRARY_FRAGMENT(torchvec, m) {
   m.def(
-      "vectorize(Tensor triangles, Tensor labels, Tensor window, bool split_penetrating, bool merge_convex) -> "
+      "vectorize(Tensor triangles, Tensor labels, Tensor window, bool split_penetrating, bool merge_convex, "
+      "bool depth_order) -> "
       "(Tensor vertices, Tensor offsets, Tensor labels, Tensor triangle, Tensor provenance)");
 }
 
