@@ -35,7 +35,7 @@ from .scene import Scene
 
 __all__ = ["ProvenanceMismatchWarning", "RenderResult", "Renderer", "render"]
 
-MODES = ("albedo",)
+MODES = ("albedo", "direct")
 
 _IMAGE_WINDOW = ((-1.0, -1.0), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0))
 
@@ -176,6 +176,8 @@ def render(scene, mode: str = "albedo", *, tile: int = 16, aovs: bool = False, s
     Args:
         scene: a ``torchvec.Scene`` (meshes, camera, background).
         mode: ``"albedo"``: each surface shows its material's albedo (unlit).
+            ``"direct"``: linear-RGB radiance lit by the scene's area lights, with exact
+            soft shadows and analytic shading (``torchvec.direct``; paper §3.2, §5.2).
         tile: beam size in pixels handed to the visibility engine, a power of two (1 = one
             beam per pixel as in the paper); performance only, the image does not depend on it.
         aovs: also return coverage and dominant-face ids (:class:`RenderResult`).
@@ -209,6 +211,14 @@ def render(scene, mode: str = "albedo", *, tile: int = 16, aovs: bool = False, s
         raise ValueError(f"tile must be a positive int, got {tile!r}")
     scene.validate()
     out_dtype = scene.float_dtype()
+    if mode == "direct":
+        if aovs:
+            raise ValueError("aovs=True is only available with mode='albedo'")
+        # Imported here: torchvec.direct reuses this module's vertex rebuild.
+        from .direct import render_direct, surface_table
+
+        image = render_direct(surface_table(scene), scene.camera, scene.background, tile=tile, split_penetrating=split_penetrating)
+        return image.reshape(scene.camera.height, scene.camera.width, 3).to(out_dtype)
     cam = scene.camera
     width, height = cam.width, cam.height
     num_pixels = width * height
