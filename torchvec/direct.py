@@ -43,7 +43,7 @@ import torch
 
 from .integrals import polygon_areas
 from .pixel_beams import pixel_polygons
-from .projection import clip_triangles
+from .projection import project_scene
 from .shading import ggx_specular_integral, polygon_irradiance, roughness_from_alpha, shading_frame
 
 __all__ = [
@@ -67,8 +67,6 @@ _SAME_OBJECT_BONUS = 2.0
 BLACK, DIFFUSE, GGX = 0, 1, 2
 
 _IMAGE_WINDOW = ((-1.0, -1.0), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0))
-# Same culling threshold as torchvec.projection (a projected segment covers nothing).
-_DEGENERATE_REL_AREA = 1e-15
 
 
 @dataclass
@@ -106,31 +104,6 @@ def face_normals(triangles: torch.Tensor) -> torch.Tensor:
     """Unit geometric normals ``[F, 3]`` = normalize((v1 - v0) x (v2 - v0)) (front side)."""
     n = torch.linalg.cross(triangles[:, 1] - triangles[:, 0], triangles[:, 2] - triangles[:, 0], dim=1)
     return torch.nn.functional.normalize(n, dim=1)
-
-
-def project_to_image(world: torch.Tensor, camera) -> tuple[torch.Tensor, torch.Tensor]:
-    """World triangles ``[F, 3, 3]`` to image NDC, clipped to the near/far planes and culled.
-
-    The same steps as ``torchvec.projection.project_scene`` (paper §4.1: clip before the
-    perspective division), on the scene geometry that includes the area lights.
-
-    Returns:
-        ``(ndc [N, 3, 3], source [N])`` with ``source`` indexing ``world``.
-    """
-    local = camera.to_camera(world)
-    local, src = clip_triangles(local, local[..., 2] - camera.near_clip)
-    local, src2 = clip_triangles(local, camera.far_clip - local[..., 2])
-    src = src[src2]
-    ndc = camera.camera_to_ndc(local)
-    if ndc.shape[0]:
-        xy = ndc[..., :2].detach()
-        outside = ((xy >= 1.0).all(1) | (xy <= -1.0).all(1)).any(1)
-        e1, e2 = xy[:, 1] - xy[:, 0], xy[:, 2] - xy[:, 0]
-        area2 = (e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]).abs()
-        size2 = torch.maximum((e1 * e1).sum(1), (e2 * e2).sum(1)).clamp_min(1.0)
-        keep = ~outside & (area2 > _DEGENERATE_REL_AREA * size2)
-        ndc, src = ndc[keep], src[keep]
-    return ndc, src
 
 
 def polygon_moments(vertices: torch.Tensor, offsets: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -398,21 +371,25 @@ def shade_members(
     return out
 
 
-def render_direct(table: SurfaceTable, camera, background: torch.Tensor, *, tile: int = 16, split_penetrating: bool = True):
-    """Direct-lighting image ``[H * W, 3]`` float64 of a scene given as a :class:`SurfaceTable`.
+def render_direct(scene, *, tile: int = 16, split_penetrating: bool = True) -> torch.Tensor:
+    """Direct-lighting image ``[H * W, 3]`` float64 of a validated ``scene``.
 
-    See the module docstring for the method. ``torchvec.render(scene, mode="direct")`` is
-    the public entry point; it builds the table from the scene and reshapes the result.
+    See the module docstring for the method; ``torchvec.render(scene, mode="direct")`` is
+    the public entry point (input checks, reshape and output dtype).
     """
     # Imported here: render imports this module for its "direct" branch.
     from .render import _rebuild_vertices
 
+    table = surface_table(scene)
+    camera = scene.camera
     width, height = camera.width, camera.height
     num_pixels = width * height
-    background = background.to(torch.float64)
+    background = scene.background.to(torch.float64)
     color = torch.zeros(num_pixels, 3, dtype=torch.float64)
     cover = torch.zeros(num_pixels, dtype=torch.float64)
-    ndc, source = project_to_image(table.triangles, camera)
+    # Rows of scene.geometry() (meshes, then area lights), as the table's.
+    proj = project_scene(scene)
+    ndc, source = proj.triangles, proj.global_face
     if ndc.shape[0]:
         polys = pixel_polygons(ndc.detach(), width, height, tile=tile, split_penetrating=split_penetrating)
         window = torch.tensor(_IMAGE_WINDOW, dtype=torch.float64)

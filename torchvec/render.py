@@ -206,11 +206,16 @@ def render(scene, mode: str = "albedo", *, tile: int = 16, aovs: bool = False, s
     Returns:
         ``[H, W, 3]`` image (float32, or float64 if any scene input is float64), or a
         :class:`RenderResult` when ``aovs`` is True. Gradients reach every mesh's vertices,
-        the camera's origin/target/up/fov, the albedo and the background.
+        the camera's origin/target/up/fov, the albedo and the background; in ``"direct"``
+        mode also the area lights' vertices and radiance and every material parameter
+        (albedo, alpha, specular reflectance), through shadows and shading alike.
 
     Raises:
         TypeError: ``scene`` is not a Scene.
-        ValueError: unknown ``mode``, bad ``tile``, or any invalid scene input (named).
+        ValueError: unknown ``mode``, bad ``tile``, or any invalid scene input (named);
+            ``aovs=True`` with ``mode="direct"``.
+        NotImplementedError: ``mode="direct"`` with a ``PointLight`` or a perfect-mirror
+            ``Conductor`` (named).
 
     Example:
         >>> import torchvec
@@ -233,9 +238,9 @@ def render(scene, mode: str = "albedo", *, tile: int = 16, aovs: bool = False, s
         if aovs:
             raise ValueError("aovs=True is only available with mode='albedo'")
         # Imported here: torchvec.direct reuses this module's vertex rebuild.
-        from .direct import render_direct, surface_table
+        from .direct import render_direct
 
-        image = render_direct(surface_table(scene), scene.camera, scene.background, tile=tile, split_penetrating=split_penetrating)
+        image = render_direct(scene, tile=tile, split_penetrating=split_penetrating)
         return image.reshape(scene.camera.height, scene.camera.width, 3).to(out_dtype)
     cam = scene.camera
     width, height = cam.width, cam.height
