@@ -302,7 +302,8 @@ def test_background_share():
     cam = Camera.look_at(t(0.0, -3.0, 0.5), t(0.0, 0.0, 0.3), t(0, 0, 1), fov=60.0, width=8, height=8)
     bg = t(0.25, 0.5, 0.75)
     small = torchvec.Mesh(t(-0.2, 0, 0, 0.2, 0, 0, 0, 0, 0.4).reshape(3, 3), torch.tensor([[0, 1, 2]]), torchvec.Diffuse(t(0, 0, 0)))
-    img = torchvec.render(torchvec.Scene([small], [square_light(height=2.0)], camera=cam, background=bg), mode="direct")
+    light = square_light(cy=-6.0, height=2.0)  # behind the camera: lights nothing in view
+    img = torchvec.render(torchvec.Scene([small], [light], camera=cam, background=bg), mode="direct")
     cov = torchvec.render(torchvec.Scene([small], camera=cam), mode="albedo", aovs=True).coverage
     torch.testing.assert_close(img, (1 - cov).unsqueeze(-1) * bg, rtol=1e-12, atol=1e-14)
 
@@ -335,14 +336,7 @@ def test_rough_conductor_uses_ltc(unshadowed):
 
 def _grad_scene(height_offset, ground_z, albedo, alpha):
     """4x4: a diffuse ground quad, a GGX tilted triangle, an occluder, one light."""
-    gv = torch.stack(
-        [
-            torch.stack([t(-2.0)[()], t(-2.0)[()], ground_z[0]]),
-            torch.stack([t(2.0)[()], t(-2.0)[()], ground_z[1]]),
-            torch.stack([t(2.0)[()], t(2.0)[()], ground_z[2]]),
-            torch.stack([t(-2.0)[()], t(2.0)[()], ground_z[3]]),
-        ]
-    )
+    gv = torch.cat([t(-2.0, -2.0, 2.0, -2.0, 2.0, 2.0, -2.0, 2.0).reshape(4, 2), ground_z.reshape(4, 1)], 1)
     g = torchvec.Mesh(gv, torch.tensor([[0, 1, 2], [0, 2, 3]]), torchvec.Diffuse(albedo), name="ground")
     spec = torchvec.Mesh(
         t(0.1, -0.35, 0.05, 0.45, -0.3, 0.3, 0.2, 0.1, 0.1).reshape(3, 3),

@@ -59,9 +59,9 @@ __all__ = [
 #: At most this many shading points per pixel (paper §3.2).
 MAX_GROUPS = 4
 
-#: A face joins a group of its own object before any other (its normals differ by at most
-#: 2 in dot product, so this bonus always wins).
-_SAME_OBJECT_BONUS = 2.0
+#: A face joins a group of its own object before any other: dot products of unit normals
+#: differ by at most 2, so a bonus above 2 always wins.
+_SAME_OBJECT_BONUS = 3.0
 
 # Material kinds per face in a SurfaceTable.
 BLACK, DIFFUSE, GGX = 0, 1, 2
