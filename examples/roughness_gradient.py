@@ -9,7 +9,7 @@ highlights, so the highlight centres turn blue and their rims red. Both are save
 (image sRGB, derivative summed over R, G, B in a symmetric blue-white-red map).
 
 Usage:
-    python examples/roughness_gradient.py --width 256 --height 256 --alpha 0.15 --out out/roughness
+    python examples/roughness_gradient.py --width 256 --height 256 --alpha 0.2 --out out/roughness
 """
 
 from __future__ import annotations
@@ -53,12 +53,12 @@ def build_scene(args) -> torchvec.Scene:
         name="ground",
     )
     lights = [
-        square_light((-1.0, 2.2, 1.0), 0.5, (6.0, 6.0, 6.0), "key"),
-        square_light((1.6, 1.5, -0.4), 0.3, (4.0, 4.5, 6.0), "fill"),
+        square_light((-1.0, 2.0, -1.4), 0.6, (6.0, 6.0, 6.0), "key"),
+        square_light((1.8, 1.4, -0.2), 0.4, (4.0, 4.5, 6.0), "fill"),
     ]
     cam = torchvec.Camera.look_at(
         torch.tensor(args.origin, dtype=D),
-        torch.tensor([0.0, 0.05, 0.1], dtype=D),
+        torch.tensor([0.0, 0.1, 0.0], dtype=D),
         torch.tensor([0.0, 1.0, 0.0], dtype=D),
         fov=args.fov,
         width=args.width,
@@ -72,9 +72,9 @@ def main(argv=None) -> None:
     p.add_argument("--mesh", default=str(SPOT), help="mesh file (OBJ, PLY, ...)")
     p.add_argument("--width", type=int, default=256, help="image width in pixels")
     p.add_argument("--height", type=int, default=256, help="image height in pixels")
-    p.add_argument("--alpha", type=float, default=0.15, help="GGX alpha of the cow, in (0, 1]")
+    p.add_argument("--alpha", type=float, default=0.2, help="GGX alpha of the cow, in (0, 1]")
     p.add_argument("--fov", type=float, default=40.0, help="horizontal field of view, degrees")
-    p.add_argument("--origin", type=float, nargs=3, default=(2.2, 1.1, 2.4), help="camera position")
+    p.add_argument("--origin", type=float, nargs=3, default=(1.9, 1.0, -2.7), help="camera position (Spot faces -z)")
     p.add_argument("--tile", type=int, default=16, help="tile size of the visibility engine")
     p.add_argument("--percentile", type=float, default=99.5, help="|derivative| percentile mapped to full colour")
     p.add_argument("--out", default="out/roughness_gradient", help="output directory")
