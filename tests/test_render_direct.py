@@ -105,16 +105,18 @@ def test_output_dtype_and_shape():
 # -- grouping ------------------------------------------------------------------------------
 
 
-def test_group_pixel_faces_invariants():
+def test_group_pixel_pieces_invariants():
     g = torch.Generator().manual_seed(3)
     n = 400
     pixel = torch.randint(0, 40, (n,), generator=g)
     area = torch.rand(n, generator=g, dtype=D)
-    normal = torch.nn.functional.normalize(torch.randn(n, 3, generator=g, dtype=D), dim=1)
-    obj = torch.randint(0, 3, (n,), generator=g)
-    groups = direct.group_pixel_faces(pixel, area, normal, obj)
+    face = torch.randint(0, 30, (n,), generator=g)
+    normal = torch.nn.functional.normalize(torch.randn(30, 3, generator=g, dtype=D), dim=1)[face]
+    obj = face // 10
+    groups = direct.group_pixel_pieces(pixel, area, normal, obj, face)
     seeds = groups.group_seed
     assert torch.equal(groups.entry_group[seeds], torch.arange(seeds.shape[0]))
+    joined = 0
     for p in range(40):
         members = (pixel == p).nonzero().squeeze(1)
         if members.numel() == 0:
@@ -122,7 +124,7 @@ def test_group_pixel_faces_invariants():
         gids = groups.entry_group[members]
         assert (gids >= 0).all()
         assert gids.unique().numel() == min(direct.MAX_GROUPS, members.numel())
-        # The founders are the largest faces of the pixel; each group stays in its pixel.
+        # The founders are the largest pieces of the pixel; each group stays in its pixel.
         founders = seeds[gids.unique()]
         top = members[area[members].argsort(descending=True)[: direct.MAX_GROUPS]]
         assert set(founders.tolist()) == set(top.tolist())
@@ -130,13 +132,18 @@ def test_group_pixel_faces_invariants():
         for e in members.tolist():
             if e in founders.tolist():
                 continue
+            joined += 1
             f = seeds[groups.entry_group[e]]
-            same = obj[founders] == obj[e]
-            pool = founders[same] if same.any() else founders
-            best = (normal[pool] @ normal[e]).max()
+            same_face = face[founders] == face[e]
+            same_obj = obj[founders] == obj[e]
+            if same_face.any():
+                assert face[f] == face[e]
+                continue
+            pool = founders[same_obj] if same_obj.any() else founders
             # Joined the same-object founder with the nearest normal (or any, if none).
-            assert obj[f] == obj[e] or not same.any()
-            assert float(normal[f] @ normal[e]) == pytest.approx(float(best), abs=1e-15)
+            assert obj[f] == obj[e] or not same_obj.any()
+            assert float(normal[f] @ normal[e]) == pytest.approx(float((normal[pool] @ normal[e]).max()), abs=1e-15)
+    assert joined > 50
 
 
 def _oracle_scene(width=10, height=8):
@@ -161,9 +168,10 @@ def _oracle_scene(width=10, height=8):
 
 
 def test_pixels_match_supersampled_oracle(unshadowed):
-    """A pixel with at most 4 faces shades each at its own visible centroid: the oracle finds
-    faces and centroids by brute-force ray casting and shades with Lambert's formula. In
-    all pixels (grouped ones too) the result is close to shading every sample point."""
+    """A pixel with at most 4 faces shades each at its visible centroid (a face of one convex
+    piece; several pieces, each at its own, are as close): the oracle finds faces and
+    centroids by brute-force ray casting and shades with Lambert's formula. In all pixels
+    (grouped ones too) the result is close to shading every sample point."""
     scene = _oracle_scene()
     cam = scene.camera
     W, H, n = cam.width, cam.height, 48

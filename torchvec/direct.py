@@ -6,8 +6,9 @@ region integrals per pixel) with §5.2 (shading from area lights, Eqs. 8-10, 14)
 1. Primary visibility: the exact visible polygons of every pixel (``pixel_polygons``, the
    albedo mode's machinery), their vertices rebuilt differentiably from provenance, their
    areas and first moments integrated in image NDC.
-2. Grouping (paper §3.2, after Wang et al. 2015): the visible faces of a pixel are put into
-   at most ``MAX_GROUPS`` groups, see :func:`group_pixel_faces` for the rule and why.
+2. Grouping (paper §3.2, after Wang et al. 2015): the visible pieces (convex polygons) of a
+   pixel are put into at most ``MAX_GROUPS`` groups, see :func:`group_pixel_pieces` for the
+   rule and why.
 3. One shading point per group: the group's area-weighted centroid in image NDC, lifted
    onto the plane of the group's representative face along the camera ray through it.
    Its normal is that face's geometric normal, flipped toward the viewer for two-sided
@@ -15,13 +16,13 @@ region integrals per pixel) with §5.2 (shading from area lights, Eqs. 8-10, 14)
 4. Shadow beams (``torchvec.shadow_beams.visible_light_polygons``, paper §5.2): the visible
    parts of the emitters as spherical polygons from each shading point, clipped to its
    horizon, expressed in the LTC shading frame (``shading_frame``).
-5. Integrals, per member face of the group with the face's own material parameters:
+5. Integrals, per member piece of the group with its face's own material parameters:
    Diffuse ``albedo * L * E`` with ``E = polygon_irradiance`` (the cosine integral / pi, so
    ``albedo / pi * integral of cos`` is ``albedo * E``); RoughConductor
    ``specular_reflectance * L * ggx_specular_integral`` (LTC, F = 1 as Mitsuba's
    ``material="none"``). Emitters wound counter-clockwise seen from the point give a
    negative signed integral (the shading package's convention), hence the sign flips below.
-6. Pixel = sum over its faces of area fraction x that face's radiance, + the emitters seen
+6. Pixel = sum over its pieces of area fraction x that piece's radiance, + the emitters seen
    directly (their front side only; radiance x coverage) + the background's share.
 
 Everything after the engine's discrete answers (which polygons, which light fragments) is
@@ -49,7 +50,7 @@ from .shading import ggx_specular_integral, polygon_irradiance, roughness_from_a
 __all__ = [
     "MAX_GROUPS",
     "SurfaceTable",
-    "group_pixel_faces",
+    "group_pixel_pieces",
     "lift_to_planes",
     "polygon_moments",
     "render_direct",
@@ -62,6 +63,8 @@ MAX_GROUPS = 4
 #: A face joins a group of its own object before any other: dot products of unit normals
 #: differ by at most 2, so a bonus above 2 always wins.
 _SAME_OBJECT_BONUS = 3.0
+#: ... and the founder of its own face before any other of its object.
+_SAME_FACE_BONUS = 6.0
 
 # Material kinds per face in a SurfaceTable.
 BLACK, DIFFUSE, GGX = 0, 1, 2
@@ -128,7 +131,7 @@ def polygon_moments(vertices: torch.Tensor, offsets: torch.Tensor) -> tuple[torc
 
 @dataclass
 class PixelGroups:
-    """Result of :func:`group_pixel_faces`: entries (distinct pixel/face pairs) and groups.
+    """Result of :func:`group_pixel_pieces`: the group of every entry (visible piece).
 
     Attributes:
         entry_group: int64 ``[E]`` group of each entry.
@@ -139,30 +142,39 @@ class PixelGroups:
     group_seed: torch.Tensor
 
 
-def group_pixel_faces(
-    pixel: torch.Tensor, area: torch.Tensor, normal: torch.Tensor, obj: torch.Tensor, max_groups: int = MAX_GROUPS
+def group_pixel_pieces(
+    pixel: torch.Tensor,
+    area: torch.Tensor,
+    normal: torch.Tensor,
+    obj: torch.Tensor,
+    face: torch.Tensor,
+    max_groups: int = MAX_GROUPS,
 ) -> PixelGroups:
-    """Put the shaded faces of every pixel into at most ``max_groups`` groups.
+    """Put the shaded visible pieces (convex polygons) of every pixel into at most ``max_groups`` groups.
 
-    Rule: in each pixel, the ``max_groups`` faces with the largest visible area found one
-    group each (ties: the entry given first); every further face joins the group whose
-    founder lies on the same object and has the nearest (oriented) normal, or, if no
-    founder is on its object, the founder with the nearest normal.
+    Rule: in each pixel, the ``max_groups`` pieces with the largest visible area found one
+    group each (ties: the entry given first); every further piece joins the founder of its
+    own face if there is one, else a founder on its own object with the nearest (oriented)
+    normal, else the founder with the nearest normal.
 
-    Why: a pixel's value is dominated by its largest faces, so they get a shading point of
-    their own and are shaded exactly at their centroid; in the rare pixel with more than
-    ``max_groups`` faces (a fine mesh's vertex or a silhouette), the small rest are
-    mostly neighbouring triangles of the same smooth surface, where shading varies
-    slowly with position and normal, so a shared shading point on the founder's plane is
-    a close approximation (Wang et al. 2015 group pixel samples the same way, by object and
-    normal). A pixel with at most ``max_groups`` faces is therefore shaded without any
-    grouping error beyond one point per face.
+    Why: a pixel's value is dominated by its largest pieces, so they get a shading point of
+    their own, at their centroid (inside them: pieces are convex). Grouping pieces rather
+    than faces spends the budget where visibility is complicated: a face is cut into
+    several pieces only by occluders, i.e. at silhouettes and contact shadows, where its
+    shading varies fastest within the pixel (paper §3.2 / App. A sample such pixels more,
+    as MSAA does). In the rare pixel with more than ``max_groups`` pieces (a fine mesh's
+    vertex, a silhouette), the small rest are mostly pieces of the same face or neighbouring
+    triangles of the same smooth surface, where shading varies slowly with position and
+    normal, so a shared shading point on the founder's plane is a close approximation (Wang
+    et al. 2015 group pixel samples the same way, by object and normal). A pixel with at
+    most ``max_groups`` pieces is shaded with no grouping error beyond one point per piece.
 
     Args:
-        pixel: int64 ``[E]`` pixel of each entry (one entry = one face in one pixel).
+        pixel: int64 ``[E]`` pixel of each entry (one entry = one visible piece).
         area: float ``[E]`` its visible area (only the order matters; not differentiated).
-        normal: float ``[E, 3]`` the face's unit normal as it is shaded (oriented).
-        obj: int64 ``[E]`` the face's object.
+        normal: float ``[E, 3]`` its face's unit normal as it is shaded (oriented).
+        obj: int64 ``[E]`` its face's object.
+        face: int64 ``[E]`` its face.
         max_groups: positive int.
 
     Returns:
@@ -196,6 +208,7 @@ def group_pixel_faces(
         n = normal.detach()
         score = (n[rest].unsqueeze(1) * n[cand]).sum(-1)
         score = score + _SAME_OBJECT_BONUS * (obj[rest].unsqueeze(1) == obj[cand]).to(score.dtype)
+        score = score + _SAME_FACE_BONUS * (face[rest].unsqueeze(1) == face[cand]).to(score.dtype)
         best = cand.gather(1, score.argmax(1, keepdim=True)).squeeze(1)
         entry_group[rest] = entry_group[best]
     return PixelGroups(entry_group, seeds)
@@ -227,6 +240,47 @@ def lift_to_planes(ndc_xy: torch.Tensor, triangles: torch.Tensor, camera) -> tup
     ok = (denom != 0) & torch.isfinite(num / denom.detach()) & (num / denom.detach() > 0)
     t = num / torch.where(ok, denom, torch.ones_like(denom))
     return origin + t.unsqueeze(1) * ray, ok
+
+
+def _inside_convex(vertices: torch.Tensor, offsets: torch.Tensor, rows: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
+    """bool ``[R]``: ``points[i]`` lies in (or on the boundary of) the convex CCW polygon ``rows[i]``."""
+    vidx, off = _ragged_rows(offsets, rows)
+    counts = off[1:] - off[:-1]
+    owner = torch.repeat_interleave(torch.arange(rows.shape[0]), counts, output_size=vidx.shape[0])
+    nxt = torch.arange(1, vidx.shape[0] + 1)
+    nonempty = counts > 0
+    nxt[off[1:][nonempty] - 1] = off[:-1][nonempty]
+    v = vertices.detach()[vidx]
+    edge = v[nxt] - v
+    rel = points.detach()[owner] - v
+    cross = edge[:, 0] * rel[:, 1] - edge[:, 1] * rel[:, 0]
+    # Tolerance relative to the edge and the distance (a point on an edge is inside).
+    outside = cross < -1e-9 * edge.norm(dim=1) * (rel.norm(dim=1) + edge.norm(dim=1))
+    return torch.zeros(rows.shape[0], dtype=torch.bool).index_put((owner,), outside, accumulate=True).logical_not()
+
+
+def _shading_centroids(vertices, offsets, rows, groups: PixelGroups, area, moment):
+    """Image-NDC shading positions ``[G, 2]`` of the groups, and their founders' centroids.
+
+    A group's position is the area-weighted centroid of its pieces (polygons ``rows``, with
+    areas and first moments ``area``/``moment``) where that lies inside one of them;
+    otherwise the founder piece's centroid (convex, so on it). A group's pieces need not
+    form a convex region (an L around an occluder's corner), and a centroid on a hidden
+    part (e.g. under the occluder, in its shadow) would not shade the visible surface.
+    """
+    num_groups = groups.group_seed.shape[0]
+
+    def safe(a):
+        return torch.where(a.detach() > 1e-300, a, torch.ones_like(a))
+
+    seed = groups.group_seed
+    seed_centroid = moment[seed] / safe(area[seed]).unsqueeze(1)
+    g_area = torch.zeros(num_groups, dtype=torch.float64).index_add(0, groups.entry_group, area)
+    g_moment = torch.zeros(num_groups, 2, dtype=torch.float64).index_add(0, groups.entry_group, moment)
+    centroid = g_moment / safe(g_area).unsqueeze(1)
+    inside = _inside_convex(vertices, offsets, rows, centroid[groups.entry_group])
+    on_visible = torch.zeros(num_groups, dtype=torch.bool).index_put((groups.entry_group,), inside, accumulate=True)
+    return torch.where(on_visible.unsqueeze(1), centroid, seed_centroid), seed_centroid
 
 
 def _ragged_rows(offsets: torch.Tensor, rows: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -411,36 +465,25 @@ def render_direct(scene, *, tile: int = 16, split_penetrating: bool = True) -> t
         lit = facing[face] & (table.emitter[face] >= 0)
         color = color.index_add(0, pixel[lit], weight[lit].unsqueeze(1) * table.radiance[face[lit]])
 
-        # Reflection: one entry per (pixel, face) that reflects toward the camera.
+        # Reflection: one entry per visible piece that reflects toward the camera.
         shaded = (table.kind[face] != BLACK) & (facing[face] | table.two_sided[face])
         if bool(shaded.any()):
-            s_pixel, s_face = pixel[shaded], face[shaded]
-            key = s_pixel * table.num_faces + s_face
-            uniq, inv = torch.unique(key, return_inverse=True)
-            e_pixel, e_face = uniq // table.num_faces, uniq % table.num_faces
-            e_area = torch.zeros(uniq.shape[0], dtype=torch.float64).index_add(0, inv, area[fg][shaded])
-            e_moment = torch.zeros(uniq.shape[0], 2, dtype=torch.float64).index_add(0, inv, moment[fg][shaded])
+            rows = fg[shaded]
+            e_pixel, e_face = pixel[shaded], face[shaded]
+            e_area, e_moment = area[rows], moment[rows]
             sign = torch.where(facing, 1.0, -1.0).to(torch.float64)
             oriented = normal * sign.unsqueeze(1)  # toward the viewer (only two-sided faces flip)
-            groups = group_pixel_faces(e_pixel, e_area, oriented[e_face], table.object_index[e_face])
-
-            g_area = torch.zeros(groups.group_seed.shape[0], dtype=torch.float64).index_add(0, groups.entry_group, e_area)
-            g_moment = torch.zeros(groups.group_seed.shape[0], 2, dtype=torch.float64).index_add(
-                0, groups.entry_group, e_moment
-            )
-            seed_area, seed_moment = e_area[groups.group_seed], e_moment[groups.group_seed]
+            groups = group_pixel_pieces(e_pixel, e_area, oriented[e_face], table.object_index[e_face], e_face)
+            centroid, seed_centroid = _shading_centroids(verts, polys.offsets, rows, groups, e_area, e_moment)
             rep = e_face[groups.group_seed]
-            tiny = 1e-300
-            safe = lambda a: torch.where(a.detach() > tiny, a, torch.ones_like(a))  # noqa: E731
-            centroid = g_moment / safe(g_area).unsqueeze(1)
             points, ok = lift_to_planes(centroid, tris[rep], camera)
-            # Fallback (grazing planes, or a group centroid off the founder's plane in
-            # front of the camera): the founder's own centroid, which lies on the face.
-            own = seed_moment / safe(seed_area).unsqueeze(1)
-            own_points, _ = lift_to_planes(own, tris[rep], camera)
-            points = torch.where(ok.unsqueeze(1), points, own_points)
+            if not bool(ok.all()):
+                # A group centroid off the founder's face can miss its plane (grazing view);
+                # the founder piece's own centroid is on the face, so its ray always hits.
+                seed_points, _ = lift_to_planes(seed_centroid, tris[rep], camera)
+                points = torch.where(ok.unsqueeze(1), points, seed_points)
             radiance = shade_members(table, points, oriented[rep], rep, groups.entry_group, e_face, origin)
-            color = color.index_add(0, e_pixel, (e_area / pixel_area).unsqueeze(1) * radiance)
+            color = color.index_add(0, e_pixel, weight[shaded].unsqueeze(1) * radiance)
 
     # The visible polygons tile each pixel, so the background's share is 1 - coverage.
     return color + (1.0 - cover).unsqueeze(1) * background
