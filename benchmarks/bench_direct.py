@@ -15,7 +15,9 @@ Measured, each thread count in its own subprocess (so that ``OMP_NUM_THREADS`` a
 then, against a ``--ref-spp`` (4096) Mitsuba ``direct`` reference:
 
     equal time  Mitsuba ``direct`` with the spp that takes as long as our 2-thread forward
-                (from a timed calibration render); RMSE of both images to the reference.
+                (from a timed calibration render), capped at a quarter of the reference's
+                spp (beyond, the comparison would measure the reference's noise, which is
+                recorded too, from its two independent halves); RMSE of both to the reference.
     gradients   d(image)/d(height of light 0): ours (one forward-mode jvp) and Mitsuba's
                 ``direct_projective`` (forward mode) at the spp taking as long as our jvp;
                 RMSE of both to central finite differences of our own renders (step
@@ -175,32 +177,42 @@ def worker_mitsuba(xml: str, out: str, ref_spp: int, seconds: float, jvp_seconds
         img = mi.render(scene, integrator=integrator, spp=spp, seed=seed)
         return np.array(img)[..., :3]
 
-    # Reference in chunks (bounded memory), then a calibration of time per sample.
-    chunk = min(ref_spp, 256)
+    # Reference in chunks (bounded memory), kept as two independent halves whose difference
+    # measures the reference's own noise; then a calibration of the time per sample.
+    chunk = min(ref_spp // 2, 256)
+    n_chunks = max(2, ref_spp // chunk)
     t0 = time.perf_counter()
-    ref = sum(render(chunk, 1000 + k) for k in range(ref_spp // chunk)) / (ref_spp // chunk)
-    result["reference_spp"] = ref_spp
+    parts = [render(chunk, 1000 + k) for k in range(n_chunks)]
+    half_a, half_b = sum(parts[0::2]) / len(parts[0::2]), sum(parts[1::2]) / len(parts[1::2])
+    ref = sum(parts) / n_chunks
+    result["reference_spp"] = chunk * n_chunks
     result["reference_s"] = time.perf_counter() - t0
+    result["reference_noise_rms"] = float(np.sqrt(np.mean((half_a - half_b) ** 2)) / 2)
     render(4, 7)  # warm-up (JIT compilation)
     t0 = time.perf_counter()
     render(16, 8)
     per_spp = (time.perf_counter() - t0) / 16
     spp = max(1, int(round(seconds / per_spp)))
+    # An equal-time render with as many samples as the reference would be compared with
+    # the reference's noise: cap it at a quarter of the reference's samples.
+    capped = spp > result["reference_spp"] // 4
+    spp = min(spp, result["reference_spp"] // 4)
     t0 = time.perf_counter()
     eq = render(spp, 9)
-    result["equal_time"] = {"spp": spp, "seconds": time.perf_counter() - t0, "target_seconds": seconds}
+    result["equal_time"] = {"spp": spp, "seconds": time.perf_counter() - t0, "target_seconds": seconds,
+                            "capped_at_quarter_of_reference": capped}
     arrays = {"reference": ref, "equal_time": eq}
 
     if jvp_seconds is not None and variant.startswith("llvm"):
         projective = mi.load_dict({"type": "direct_projective"})
         params = mi.traverse(scene)
-        key = "light0.vertex_positions"
-        v0 = dr.unravel(mi.Point3f, params[key])
+        key = "light0.to_world"  # a rectangle shape exposes its transform, not its vertices
+        t0_world = mi.Transform4f(params[key])
 
         def d_render(spp, seed):
             h = mi.Float(0.0)
             dr.enable_grad(h)
-            params[key] = dr.ravel(v0 + mi.Vector3f(0.0, h, 0.0))
+            params[key] = mi.Transform4f().translate(mi.Vector3f(0.0, h, 0.0)) @ t0_world
             params.update()
             img = mi.render(scene, params, integrator=projective, spp=spp, seed=seed)
             dr.forward(h)
@@ -218,6 +230,8 @@ def worker_mitsuba(xml: str, out: str, ref_spp: int, seconds: float, jvp_seconds
     return result
 
 
+_MARK = "BENCH_RESULT "
+
 # --- driver -------------------------------------------------------------------------------
 
 
@@ -228,7 +242,9 @@ def _run(args_list: list[str], env_threads: int | None = None) -> dict:
     proc = subprocess.run([sys.executable, __file__, *args_list], env=env, capture_output=True, text=True)
     if proc.returncode != 0:
         raise RuntimeError(f"worker {args_list[:2]} failed:\n{proc.stderr[-3000:]}")
-    return json.loads(proc.stdout.strip().splitlines()[-1])
+    # Mitsuba logs warnings to stdout: the result is the line with the marker.
+    line = next(x for x in reversed(proc.stdout.splitlines()) if _MARK in x)  # (after colour codes)
+    return json.loads(line.split(_MARK, 1)[1])
 
 
 def _rmse(a, b) -> float:
@@ -278,10 +294,10 @@ def main(argv=None) -> None:
     args = p.parse_args(argv)
 
     if args.worker == "torchvec":
-        print(json.dumps(worker_torchvec(args.xml, args.threads[0], args.out, args.fd_step, args.derivatives)))
+        print(_MARK + json.dumps(worker_torchvec(args.xml, args.threads[0], args.out, args.fd_step, args.derivatives)))
         return
     if args.worker == "mitsuba":
-        print(json.dumps(worker_mitsuba(args.xml, args.out, args.ref_spp, args.seconds, args.jvp_seconds)))
+        print(_MARK + json.dumps(worker_mitsuba(args.xml, args.out, args.ref_spp, args.seconds, args.jvp_seconds)))
         return
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -320,15 +336,14 @@ def main(argv=None) -> None:
             ref = mi_arrays["reference"]
             summary["rmse_ours_vs_reference"] = _rmse(ours["image"], ref)
             summary["rmse_mitsuba_equal_time_vs_reference"] = _rmse(mi_arrays["equal_time"], ref)
-            # The reference's own noise, from the equal-time noise scaled by the spp ratio.
-            summary["reference_noise_estimate"] = summary["rmse_mitsuba_equal_time_vs_reference"] * np.sqrt(
-                mitsuba["equal_time"]["spp"] / args.ref_spp
-            )
+            summary["reference_noise_estimate"] = mitsuba["reference_noise_rms"]
             summary["rmse_ratio_mitsuba_over_ours"] = summary["rmse_mitsuba_equal_time_vs_reference"] / max(
                 summary["rmse_ours_vs_reference"], 1e-30
             )
             print(f"RMSE vs reference: ours {summary['rmse_ours_vs_reference']:.3g}, mitsuba at equal time "
-                  f"({mitsuba['equal_time']['spp']} spp) {summary['rmse_mitsuba_equal_time_vs_reference']:.3g}; "
+                  f"({mitsuba['equal_time']['spp']} spp in {mitsuba['equal_time']['seconds']:.2f} s"
+                  f"{', capped' if mitsuba['equal_time']['capped_at_quarter_of_reference'] else ''}) "
+                  f"{summary['rmse_mitsuba_equal_time_vs_reference']:.3g}; "
                   f"reference noise ~{summary['reference_noise_estimate']:.3g}", flush=True)
             if "d_ours" in ours.files:
                 summary["gradient_rmse_ours_vs_fd"] = _rmse(ours["d_ours"], ours["d_fd"])
