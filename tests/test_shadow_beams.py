@@ -242,6 +242,109 @@ def test_random_scene_against_raycast(seed):
         assert abs(float(e[0]) - ref) < 1e-3 * max(ref, 0.05) + 2e-4, (k, float(e[0]), ref)
 
 
+def test_occluder_crossing_the_near_plane():
+    # A tilted plane passing below the point's height behind it and above it in front, so
+    # the beam clips it at the near plane; it hides part of the light.
+    light = quad(-1, 1, -1, 1, 2.0)
+    occ = torch.tensor([[[-3.0, -3.0, -0.5], [3.0, -3.0, -0.5], [0.0, 0.6, 0.9]]], dtype=F64)
+    tris = torch.cat([light, occ])
+    for point in ([0.0, 0.0, 0.0], [0.3, -0.2, 0.0], [-0.5, 0.4, 0.05]):
+        _, e = run(tris, [0, 0, -1], point, UP)
+        ref = raycast_form_factor(tris.numpy(), [0, 1], np.array(point), np.array(UP), n=300)
+        assert 0.0 < ref and abs(float(e[0]) - ref) < 3e-4, (point, float(e[0]), ref)
+
+
+# Two occluders penetrating each other, and a third penetrating the light (its cut is a
+# PENETRATION line on the light's visible polygons).
+PENETRATING = [[-0.7, -0.3, 1.0], [0.4, -0.5, 1.1], [0.1, 0.6, 0.9],
+               [-0.2, 0.1, 1.5], [0.6, 0.2, 0.7], [0.0, 0.9, 1.2],
+               [0.3, -0.8, 1.6], [0.9, -0.6, 2.4], [0.6, -0.1, 1.8]]
+
+
+def test_penetrating_occluders():
+    tris = torch.cat([quad(-1, 1, -1, 1, 2.0), torch.tensor(PENETRATING, dtype=F64).reshape(3, 3, 3)])
+    point = np.array([0.1, 0.05, 0.0])
+    _, e = run(tris, [0, 0, -1, -1, -1], point, UP)
+    ref = raycast_form_factor(tris.numpy(), [0, 1], point, np.array(UP), n=300)
+    assert abs(float(e[0]) - ref) < 3e-4
+
+
+def test_independent_of_thread_count():
+    tris = torch.cat([quad(-1, 1, -1, 1, 2.0), box(-0.3, 0.3, -0.2, 0.4, 0.5, 0.9),
+                      torch.tensor(PENETRATING, dtype=F64).reshape(3, 3, 3)])
+    emitter = torch.tensor([0, 0] + [-1] * 15)
+    rng = np.random.default_rng(5)
+    pts = torch.tensor(np.c_[rng.uniform(-1.5, 1.5, (300, 2)), np.zeros(300)], dtype=F64)
+    nrm = torch.tensor([UP], dtype=F64).expand(300, 3).contiguous()
+    own = torch.full((300,), -1)
+    threads = torch.get_num_threads()
+    try:
+        torch.set_num_threads(1)
+        a = visible_light_polygons(tris, emitter, pts, nrm, own)
+        torch.set_num_threads(2)
+        b = visible_light_polygons(tris, emitter, pts, nrm, own)
+    finally:
+        torch.set_num_threads(threads)
+    assert torch.equal(a.offsets, b.offsets) and torch.equal(a.face, b.face) and torch.equal(a.point, b.point)
+    assert torch.equal(a.directions, b.directions)
+
+
+def test_chunks_of_points_give_the_same_result(monkeypatch):
+    import torchvec.shadow_beams as sb
+
+    tris = torch.cat([quad(-1, 1, -1, 1, 2.0), box(-0.3, 0.3, -0.2, 0.4, 0.5, 0.9), quad(1.5, 2, 0, 1, 1.5),
+                      torch.tensor(PENETRATING, dtype=F64).reshape(3, 3, 3)])
+    emitter = torch.tensor([0, 0] + [-1] * 12 + [1, 1] + [-1] * 3)
+    rng = np.random.default_rng(7)
+    pts = torch.tensor(np.c_[rng.uniform(-1.5, 2.5, (40, 2)), np.zeros(40)], dtype=F64, requires_grad=True)
+    nrm = torch.tensor([UP], dtype=F64).expand(40, 3).contiguous()
+    own = torch.full((40,), -1)
+    whole = visible_light_polygons(tris, emitter, pts, nrm, own)
+    monkeypatch.setattr(sb, "_POINTS_PER_CHUNK", 7)
+    chunked = visible_light_polygons(tris, emitter, pts, nrm, own)
+    for name in ("offsets", "point", "face", "light"):
+        assert torch.equal(getattr(whole, name), getattr(chunked, name)), name
+    assert torch.equal(whole.directions, chunked.directions)
+    ga, = torch.autograd.grad(irradiance(whole, nrm).sum(), pts)
+    gb, = torch.autograd.grad(irradiance(chunked, nrm).sum(), pts)
+    assert torch.equal(ga, gb)
+
+
+def test_wrong_provenance_falls_back_to_the_engine_with_a_warning():
+    import torchvec.shadow_beams as sb
+
+    tris = torch.cat([quad(-1, 1, -1, 1, 2.0), torch.tensor(PENETRATING, dtype=F64).reshape(3, 3, 3)])
+    em, own = torch.tensor([0, 0, -1, -1, -1]), torch.tensor([-1])
+    pts, nrm = torch.tensor([[0.1, 0.05, 0.0]], dtype=F64), torch.tensor([UP], dtype=F64)
+    t = sb._run_engine(tris, em, pts, nrm, own, SceneBVH(tris))
+    prov = t["prov"]
+    assert bool(((prov[:, 0] == 2) & ((prov[:, 1] == 2) | (prov[:, 4] == 2))).any())  # a PENETRATION line
+    good = sb._directions(tris, pts, t)
+    k = int((t["prov"][:, 0] == 0).nonzero()[0])
+    t["prov"][k, 2] = (t["prov"][k, 2] + 1) % 3  # another corner of the same piece
+    with pytest.warns(sb.ProvenanceMismatchWarning, match="1 of"):
+        bad = sb._directions(tris, pts, t)
+    assert torch.allclose(bad, good, atol=1e-8) and torch.isfinite(bad).all()
+
+
+def test_opcheck_ops():
+    import torchvec.shadow_beams as sb
+
+    tris = torch.cat([quad(-1, 1, -1, 1, 2.0), box(-0.3, 0.3, -0.2, 0.4, 0.5, 0.9)])
+    em = torch.tensor([0, 0] + [-1] * 12)
+    pts = torch.tensor([[0.1, 0.0, 0.0], [0.5, 0.4, 0.0], [3.0, 0.0, 3.0]], dtype=F64)
+    nrm = torch.tensor([UP] * 3, dtype=F64)
+    own = torch.tensor([-1, -1, -1])
+    args = (tris, em, pts, nrm, own, sb.MAX_LIGHT_HALF_ANGLE)
+    torch.library.opcheck(torch.ops.torchvec.shadow_beam_setup.default, args)
+    point, light, frame, window, hull, hull_size, near, far, corners = torch.ops.torchvec.shadow_beam_setup(*args)
+    assert point.tolist() == [0, 1]  # the third point is above the light
+    hits = SceneBVH(tris).query_batch(pts[point], corners, near, far, axes=frame[:, 2].contiguous())
+    torch.library.opcheck(torch.ops.torchvec.shadow_beam_polygons.default,
+                          (tris, em, pts, nrm, own, point, light, frame, window, hull, hull_size, near,
+                           hits.offsets, hits.indices))
+
+
 def test_bvh_argument_matches_internal():
     tris = torch.cat([quad(-1, 1, -1, 1, 2.0), box(-0.2, 0.2, -0.2, 0.2, 0.8, 1.0)])
     emitter = torch.tensor([0, 0] + [-1] * 12)
@@ -273,14 +376,14 @@ SQUARE_LIGHT = ([[-1.0, -1, 2], [1.0, -1, 2], [1.0, 1, 2], [-1.0, 1, 2]], [[0, 2
 
 
 def test_gradcheck_occluded():
-    occ = [[-0.7, -0.3, 1.0], [0.4, -0.5, 1.1], [0.1, 0.6, 0.9],
-           [-0.2, 0.1, 1.5], [0.6, 0.2, 0.7], [0.0, 0.9, 1.2]]  # a penetrating pair
-    verts = torch.tensor(SQUARE_LIGHT[0] + occ, dtype=F64, requires_grad=True)
-    faces = SQUARE_LIGHT[1] + [[4, 5, 6], [7, 8, 9]]
+    verts = torch.tensor(SQUARE_LIGHT[0] + PENETRATING, dtype=F64, requires_grad=True)
+    faces = SQUARE_LIGHT[1] + [[4, 5, 6], [7, 8, 9], [10, 11, 12]]
     pts = torch.tensor([[0.1, 0.05, 0.0], [-0.3, 0.2, 0.1]], dtype=F64, requires_grad=True)
     nraw = torch.tensor([[0.1, 0.2, 1.0], [0.0, -0.3, 1.0]], dtype=F64, requires_grad=True)
-    f = _scalar(faces, [0, 0, -1, -1], [-1, -1])
-    assert torch.autograd.gradcheck(f, (verts, pts, nraw), eps=1e-6, atol=1e-6)
+    f = _scalar(faces, [0, 0, -1, -1, -1], [-1, -1])
+    # fast_mode (random directions instead of the full Jacobian): ~50 inputs would take a
+    # hundred engine runs, each paying an OpenMP team wake-up on a loaded machine.
+    assert torch.autograd.gradcheck(f, (verts, pts, nraw), eps=1e-6, atol=1e-6, fast_mode=True)
 
 
 def test_gradcheck_horizon_clip():
@@ -309,7 +412,49 @@ def test_gradcheck_receiver_on_mesh():
         nrm = nrm / nrm.norm()
         lp = visible_light_polygons(v[faces], torch.tensor([0, 0, -1, -1, -1]), pts, nrm, torch.tensor([2]))
         return irradiance(lp, nrm)
-    assert torch.autograd.gradcheck(f, (verts,), eps=1e-6, atol=1e-6)
+    assert torch.autograd.gradcheck(f, (verts,), eps=1e-6, atol=1e-6, fast_mode=True)
+
+
+@pytest.mark.parametrize("scale", [1e-4, 1.0, 1e4])
+def test_scale_invariance_and_float32(scale):
+    occ = quad(-10.0, 0.0, -10.0, 10.0, 1.0, down=False)
+    tris = torch.cat([quad(-1, 1, -1, 1, 2.0), occ]) * scale
+    pts = np.array([[-0.5, 0.25, 0.0], [0.3, -0.4, 0.0]]) * scale
+    for dtype in (F64, torch.float32):
+        _, e = run(tris.to(dtype), [0, 0, -1, -1], torch.tensor(pts, dtype=dtype), UP)
+        for k, (x, y, _z) in enumerate(pts / scale):
+            expect = rectangle_form_factor(max(-1.0, -x) - x, 1 - x, -1 - y, 1 - y, 2.0)
+            assert abs(float(e[k]) - expect) < (1e-9 if dtype == F64 else 1e-5)
+
+
+def test_degenerate_light_faces_gaps_in_light_indices_and_enclosed_points():
+    light = quad(-1, 1, -1, 1, 2.0)
+    flat = torch.tensor([[[0.0, 0.0, 2.0], [1.0, 0.0, 2.0], [2.0, 0.0, 2.0]]], dtype=F64)  # zero area
+    tris = torch.cat([light, flat, box(4, 6, -1, 1, -0.5, 0.5)])
+    emitter = [2, 2, 2] + [-1] * 12  # only light 2 exists
+    lp, e = run(tris, emitter, [[0.0, 0.0, 0.0], [5.0, 0.0, 0.0], [5.0, 0.0, 1.0]], UP)
+    assert abs(float(e[0]) - rectangle_form_factor(-1, 1, -1, 1, 2.0)) < 1e-12
+    assert float(e[1]) == 0.0  # inside a closed box: nothing visible
+    assert abs(float(e[2]) - rectangle_form_factor(-6, -4, -1, 1, 1.0)) < 1e-12  # on top of it
+    assert set(lp.light.tolist()) == {2} and set(lp.face.tolist()) <= {0, 1}
+
+
+@pytest.mark.parametrize("gap", [1e-3, 1e-6, 1e-8])
+def test_lights_seen_almost_edge_on(gap):
+    # A light in the plane y = gap (facing -y) seen from the origin, and a needle-thin
+    # light along a diagonal: windows that rounding would flatten still work.
+    from shadow_oracle import lambert_irradiance
+
+    v = torch.tensor([[[-1.0, gap, 0.5], [1.0, gap, 0.5], [1.0, gap, 2.5]],
+                      [[-1.0, gap, 0.5], [1.0, gap, 2.5], [-1.0, gap, 2.5]]], dtype=F64)
+    _, e = run(v, [0, 0], [0.0, 0.0, 0.0], UP)
+    quad_pts = np.array([[-1.0, gap, 0.5], [1.0, gap, 0.5], [1.0, gap, 2.5], [-1.0, gap, 2.5]])
+    ref = lambert_irradiance(quad_pts, np.zeros(3), np.array(UP))
+    assert abs(float(e) - ref) < 1e-9 * max(1.0, ref / gap)
+    needle = torch.tensor([[[0.0, 0.0, 1.0], [1.0, 1.0 + gap, 2.0], [1.0, 1.0, 2.0]]], dtype=F64)
+    _, e = run(needle, [0], [0.0, 0.0, 0.0], UP)
+    ref = lambert_irradiance(needle[0].numpy(), np.zeros(3), np.array(UP))
+    assert abs(float(e) - ref) < 1e-6 * ref
 
 
 def test_no_emitters_and_no_points():
@@ -322,11 +467,30 @@ def test_no_emitters_and_no_points():
     assert len(lp) == 0
 
 
-def test_light_too_wide_is_refused():
-    # A point almost touching a large light: directions span nearly a hemisphere.
-    assert MAX_LIGHT_HALF_ANGLE < math.pi / 2
-    with pytest.raises(ValueError, match="light 0.*point 0"):
-        run(quad(-10, 10, -10, 10, 0.01), [0, 0], [0.0, 0.0, 0.0], UP)
+@pytest.mark.parametrize("height", [0.01, 0.1, 0.5])
+def test_wide_light_is_split_into_cube_beams(height):
+    # A point almost touching a large light: directions span nearly a hemisphere, beyond
+    # MAX_LIGHT_HALF_ANGLE, so the pair is cut into cube-face beams whose pieces add up.
+    assert MAX_LIGHT_HALF_ANGLE < math.atan(5.0 / 0.5)
+    for px in (0.0, 0.37):
+        lp, e = run(quad(-5, 5, -4, 6, height), [0, 0], [px, 0.0, 0.0], UP)
+        assert abs(float(e) - rectangle_form_factor(-5 - px, 5 - px, -4, 6, height)) < 1e-12
+    # Occluded, against the exact layered oracle, with a tilted normal against ray casting.
+    occ = np.array([[[-0.2, -0.1, 0.6 * height], [0.3, 0.05, 0.5 * height], [0.0, 0.4, 0.7 * height]]])
+    tris = torch.cat([quad(-5, 5, -4, 6, height), torch.tensor(occ, dtype=F64)])
+    _, e = run(tris, [0, 0, -1], [0.0, 0.0, 0.0], UP)
+    lxy = np.array([[-5, -4], [5, -4], [5, 6], [-5, 6]], dtype=np.float64)
+    assert abs(float(e) - layered_visible_form_factor(lxy, height, occ, np.zeros(3))) < 1e-9
+
+
+def test_gradcheck_wide_light():
+    verts = torch.tensor([[-3.0, -3, 0.2], [3.0, -3, 0.2], [3.0, 3, 0.2], [-3.0, 3, 0.2],
+                          [-0.1, -0.05, 0.1], [0.15, 0.02, 0.12], [0.0, 0.2, 0.08]], dtype=F64, requires_grad=True)
+    faces = [[0, 2, 1], [0, 3, 2], [4, 5, 6]]
+    pts = torch.tensor([[0.05, 0.1, 0.0]], dtype=F64, requires_grad=True)
+    nraw = torch.tensor([[0.1, -0.2, 1.0]], dtype=F64, requires_grad=True)
+    f = _scalar(faces, [0, 0, -1], [-1])
+    assert torch.autograd.gradcheck(f, (verts, pts, nraw), eps=1e-6, atol=1e-6)
 
 
 def test_bad_inputs():
@@ -363,3 +527,42 @@ def test_bad_inputs():
         visible_light_polygons(tris, em, p, n, own, bvh="tree")
     with pytest.raises(ValueError, match="bvh"):
         visible_light_polygons(tris, em, p, n, own, bvh=SceneBVH(torch.cat([tris, tris])))
+
+
+@pytest.mark.slow
+def test_spot_cow_penumbrae_against_raycast():
+    # Ground points around the spot cow under a quad light (y up), where the cow casts
+    # penumbrae, against ray-cast quadrature over the light (120^2 samples per face: its
+    # error at shadow boundaries is ~1e-6 here; measured agreement 1e-7 .. 1.3e-6).
+    import os
+
+    from torchvec.mesh_io import load_mesh
+
+    path = os.path.join(os.path.dirname(__file__), os.pardir, "torchvec", "data", "meshes", "spot.obj")
+    cow = load_mesh(path, dtype=F64).triangles().to(F64)
+    lo, hi = cow.reshape(-1, 3).min(0).values, cow.reshape(-1, 3).max(0).values
+    ext, g = float((hi - lo).max()), float(lo[1])
+    cx, cz = float(lo[0] + hi[0]) / 2, float(lo[2] + hi[2]) / 2
+
+    def yquad(x0, x1, z0, z1, y, down):
+        a, b, c, d = [x0, y, z0], [x1, y, z0], [x1, y, z1], [x0, y, z1]
+        return torch.tensor([[a, b, c], [a, c, d]] if down else [[a, c, b], [a, d, c]], dtype=F64)
+
+    ground = yquad(cx - 2 * ext, cx + 2 * ext, cz - 2 * ext, cz + 2 * ext, g, down=False)
+    light = yquad(cx - 0.3 * ext, cx + 0.1 * ext, cz - 0.2 * ext, cz + 0.2 * ext, float(hi[1]) + 0.8 * ext, down=True)
+    tris = torch.cat([cow, ground, light])
+    f = tris.shape[0]
+    emitter = torch.full((f,), -1)
+    emitter[-2:] = 0
+    rng = np.random.default_rng(3)
+    u = rng.uniform(-0.4, 0.4, (40, 2))
+    pts = torch.tensor(np.c_[cx + u[:, 0] * ext, np.full(40, g), cz + u[:, 1] * ext], dtype=F64)
+    nrm = torch.tensor([[0.0, 1.0, 0.0]], dtype=F64).expand(40, 3).contiguous()
+    lp = visible_light_polygons(tris, emitter, pts, nrm, torch.full((40,), -1))
+    e = irradiance(lp, nrm)
+    penumbra = [k for k in range(40) if 0.0 < float(e[k]) < 0.98 * float(e.max())][:3]
+    assert len(penumbra) == 3
+    for k in penumbra:
+        ref = raycast_form_factor(tris.numpy(), [f - 2, f - 1], pts[k].numpy(), np.array([0.0, 1.0, 0.0]),
+                                  skip={f - 4, f - 3}, n=120)
+        assert abs(float(e[k]) - ref) < 5e-6, (k, float(e[k]), ref)

@@ -14,11 +14,15 @@ Beams (what the C++ stage does, details in ``csrc/core/shadow_beams.h``):
     A pair gets a beam when the point is in front of at least one face of the light
     (front = the side of ``(v1 - v0) x (v2 - v0)``) and a vertex of those faces is above
     the horizon ``n . d > 0``. The beam's axis is the normalised mean of the unit directions
-    to the front faces' vertices; every such direction must lie within
-    ``MAX_LIGHT_HALF_ANGLE`` of the axis, else ``ValueError`` (a point almost touching a
-    large light: split the light into smaller faces). The window is the bounding box of the
-    light's projection; candidates come from the scene BVH's frustum query with a near plane
-    at ``1e-4`` of the distance to the light's nearest vertex. The point's own face and every
+    to the front faces' vertices. When a direction lies more than ``MAX_LIGHT_HALF_ANGLE``
+    from it (a point close to a large light), the pair gets up to five beams instead, one
+    per face of a cube around the normal (``n, +-t, +-b``), each with the cube face's
+    square as window: the faces tile the sphere, so the light's pieces add up exactly, and
+    their cuts are constant planes. Otherwise the engine's window is the convex
+    hull of the light's projection, slightly enlarged (occluders outside the light's
+    outline are clipped away at once); candidates come from the scene BVH's frustum query
+    over its bounding box, with a near plane at ``1e-4`` of the distance to the light's
+    nearest vertex. The point's own face and every
     face whose plane passes through the point (seen edge-on, e.g. coplanar neighbours of the
     own face) are left out; faces crossing the near plane are clipped in 3D into pieces.
     Each front face of the beam's light has its own label; every other face (occluders,
@@ -31,7 +35,9 @@ Provenance encoding (the one place it is documented; ``csrc/core/shadow_beams.h`
     * beams ``[B]``: shading point, light, frame ``[B, 3, 3]`` (rows ``u, v, a``, float64,
       constant), window ``[B, 4]`` ``(cx, cy, hx, hy)`` (float64, constant: image point
       ``(x, y)`` of the engine's ``[-1, 1]^2`` is the direction
-      ``a + (cx + x hx) u + (cy + y hy) v``), near ``[B]`` (float64, constant).
+      ``a + (cx + x hx) u + (cy + y hy) v``), hull ``[B, 16, 2]`` and hull_size ``[B]``
+      (the engine's window: the enlarged convex hull of the light's projection, corners
+      ``(x, y)``, slots past hull_size repeat the last), near ``[B]`` (float64, constant).
     * pieces ``[Q, 7]`` = ``(face, a0, b0, a1, b1, a2, b2)`` and ``piece_beam [Q]``: the
       triangles given to the engine. Piece vertex ``j`` is corner ``a_j`` of ``face`` when
       ``a_j == b_j``, else the point where the face's edge ``a_j -> b_j`` crosses the near
@@ -46,7 +52,8 @@ Provenance encoding (the one place it is documented; ``csrc/core/shadow_beams.h`
       - ``CROSSING``: the direction ``m_A x m_B`` of the two lines' planes, signed to point
         along the beam axis, where a line's plane normal ``m`` is:
         ``TRIANGLE_EDGE (q, e)``: ``d_e x d_{e+1}`` of piece ``q``'s vertex directions;
-        ``WINDOW_EDGE (w)``: ``D_w x D_{w+1}`` of the window corner directions (constant);
+        ``WINDOW_EDGE (w)``: ``D_w x D_{w+1}`` of the window corner directions (constant,
+        ``w + 1`` taken modulo hull_size);
         ``PENETRATION (q, r)``: the plane through ``p`` and the line where the planes of
         the faces of pieces ``q`` and ``r`` meet: ``s_r n_q - s_q n_r`` with face normals
         ``n`` and ``s = n . (p - v0)``.
@@ -79,18 +86,24 @@ from .validation import as_float_tensor
 
 __all__ = ["LightPolygons", "visible_light_polygons", "MAX_LIGHT_HALF_ANGLE", "ProvenanceMismatchWarning"]
 
-#: Largest angle (radians) between a beam's axis and a direction to a light vertex.
-#: Beyond it the image plane would stretch the window so far that the engine's fixed-point
-#: grid (2^-30 of the window) becomes coarse in angle; 80 degrees keeps it below ~1e-8 rad.
+#: Largest angle (radians) between a beam's axis and a direction to a light vertex; beyond
+#: it the pair is split into cube-face beams. A wider single beam would stretch the window so
+#: far that the engine's fixed-point grid (2^-30 of the window) coarsens in angle (the tangent
+#: grows without bound); 80 degrees keeps it below ~1e-8 rad.
 MAX_LIGHT_HALF_ANGLE = math.radians(80.0)
 
+# Corners of the engine's window per beam (kept in sync with kMaxWindowHull in
+# csrc/core/shadow_beams.h).
+_MAX_WINDOW_HULL = 16
 # Shading points per batch of beams: bounds the memory of the frustum-query hit lists.
 _POINTS_PER_CHUNK = 4096
 # Unit normals are accepted within this relative error.
 _UNIT_TOLERANCE = 1e-6
-# A rebuilt direction may differ from the engine's fixed-point one by its rounding: a few
-# 2^-30 of the window, i.e. of its half-size in tangent units; this allows far more.
-_REBUILD_TOLERANCE = 1e-6
+# Largest difference between a rebuilt unit direction and the engine's, relative to the
+# window's half-size in tangent units. The engine's vertices are rounded to 2^-30 of the
+# window, but crossings of nearly parallel lines are rounded far worse (up to ~7e-6 seen
+# under the spot cow); a vertex rebuilt from wrong provenance is off by O(1).
+_REBUILD_TOLERANCE = 1e-5
 
 
 class ProvenanceMismatchWarning(RuntimeWarning):
@@ -186,23 +199,25 @@ def _shift_pieces(prov: torch.Tensor, pieces_before: int) -> torch.Tensor:
 
 def _run_engine(tri_d, emitter, pts_d, nrm_d, own_face, bvh):
     """The C++ stages over chunks of points; returns the concatenated tables."""
-    out = {k: [] for k in ("point", "light", "frame", "window", "near", "dirs", "offsets", "pbeam", "face", "prov",
+    out = {k: [] for k in ("point", "light", "frame", "window", "hull", "hull_size", "near", "dirs", "offsets", "pbeam", "face", "prov",
                            "pieces", "piece_beam")}
     num_beams = num_pieces = num_verts = 0
     for s0 in range(0, pts_d.shape[0], _POINTS_PER_CHUNK):
         sl = slice(s0, s0 + _POINTS_PER_CHUNK)
         p, n, o = pts_d[sl], nrm_d[sl], own_face[sl]
-        point, light, frame, window, near, far, corners = torch.ops.torchvec.shadow_beam_setup(
+        point, light, frame, window, hull, hull_size, near, far, corners = torch.ops.torchvec.shadow_beam_setup(
             tri_d, emitter, p, n, o, MAX_LIGHT_HALF_ANGLE)
         if point.shape[0] == 0:
             continue
         hits = bvh.query_batch(p[point], corners, near, far, axes=frame[:, 2].contiguous())
         dirs, offsets, pbeam, face, prov, pieces, piece_beam = torch.ops.torchvec.shadow_beam_polygons(
-            tri_d, emitter, p, n, o, point, light, frame, window, near, hits.offsets, hits.indices)
+            tri_d, emitter, p, n, o, point, light, frame, window, hull, hull_size, near, hits.offsets, hits.indices)
         out["point"].append(point + s0)
         out["light"].append(light)
         out["frame"].append(frame)
         out["window"].append(window)
+        out["hull"].append(hull)
+        out["hull_size"].append(hull_size)
         out["near"].append(near)
         out["dirs"].append(dirs)
         out["offsets"].append(offsets[1:] + num_verts)
@@ -239,13 +254,11 @@ def _piece_directions(tri, pts, t) -> torch.Tensor:
 
 
 def _window_directions(t) -> torch.Tensor:
-    """``[B, 4, 3]`` constant directions of the window corners (CCW from the point)."""
-    frame, win = t["frame"], t["window"]
+    """``[B, K, 3]`` constant directions of the window corners (CCW from the point)."""
+    frame, win, hull = t["frame"], t["window"], t["hull"]
     cx, cy, hx, hy = win.unbind(1)
-    sx = torch.tensor([-1.0, 1.0, 1.0, -1.0], dtype=torch.float64)
-    sy = torch.tensor([-1.0, -1.0, 1.0, 1.0], dtype=torch.float64)
-    x = cx[:, None] + sx * hx[:, None]
-    y = cy[:, None] + sy * hy[:, None]
+    x = cx[:, None] + hull[..., 0] * hx[:, None]
+    y = cy[:, None] + hull[..., 1] * hy[:, None]
     return frame[:, None, 2] + x[..., None] * frame[:, None, 0] + y[..., None] * frame[:, None, 1]
 
 
@@ -261,7 +274,7 @@ def _plane_normals(typ, a, b, vbeam, piece_dirs, win_dirs, tri, pts, t) -> torch
     if m.any():
         vb, w = vbeam[m], a[m]
         out = out.index_put((m.nonzero().squeeze(1),),
-                            torch.linalg.cross(win_dirs[vb, w], win_dirs[vb, (w + 1) % 4], dim=-1))
+                            torch.linalg.cross(win_dirs[vb, w], win_dirs[vb, (w + 1) % t["hull_size"][vb]], dim=-1))
     m = typ == PENETRATION
     if m.any():
         p = pts[t["point"][vbeam[m]]]
@@ -364,6 +377,27 @@ def _clip_to_horizon(dirs, offsets, side):
     return out, torch.cat([end.new_zeros(1), end])[offsets]
 
 
+@torch.library.register_fake("torchvec::shadow_beam_setup")
+def _shadow_beam_setup_fake(triangles, emitter, points, normals, own_face, max_half_angle):
+    b = torch.library.get_ctx().new_dynamic_size()
+    f, i = dict(dtype=torch.float64), dict(dtype=torch.int64)
+    return (points.new_empty((b,), **i), points.new_empty((b,), **i), points.new_empty((b, 3, 3), **f),
+            points.new_empty((b, 4), **f), points.new_empty((b, _MAX_WINDOW_HULL, 2), **f),
+            points.new_empty((b,), **i), points.new_empty((b,), **f), points.new_empty((b,), **f),
+            points.new_empty((b, 4, 3), **f))
+
+
+@torch.library.register_fake("torchvec::shadow_beam_polygons")
+def _shadow_beam_polygons_fake(triangles, emitter, points, normals, own_face, beam_point, beam_light, frame, window,
+                               hull, hull_size, near, hit_offsets, hit_indices):
+    ctx = torch.library.get_ctx()
+    v, p, q = ctx.new_dynamic_size(), ctx.new_dynamic_size(), ctx.new_dynamic_size()
+    f, i = dict(dtype=torch.float64), dict(dtype=torch.int64)
+    return (points.new_empty((v, 3), **f), points.new_empty((p + 1,), **i), points.new_empty((p,), **i),
+            points.new_empty((p,), **i), points.new_empty((v, 7), **i), points.new_empty((q, 7), **i),
+            points.new_empty((q,), **i))
+
+
 def visible_light_polygons(triangles, emitter, points, normals, own_face, bvh=None) -> LightPolygons:
     """Visible parts of the area lights' front faces from each shading point (paper §5.2).
 
@@ -384,9 +418,7 @@ def visible_light_polygons(triangles, emitter, points, normals, own_face, bvh=No
     Raises:
         TypeError: wrong tensor types or dtypes, ``bvh`` not a SceneBVH.
         ValueError: wrong shapes, NaN/inf, non-unit normals, ``emitter``/``own_face`` values
-            out of range, ``bvh`` over another number of triangles, or a light subtending
-            more than ``MAX_LIGHT_HALF_ANGLE`` around its beam axis (the message names the
-            point and the light).
+            out of range, or ``bvh`` over another number of triangles.
 
     Example:
         >>> light = torch.tensor([[[-1., -1., 2.], [-1., 1., 2.], [1., 1., 2.]],

@@ -7,6 +7,7 @@
 #include <stdexcept>
 #include <string>
 
+#include "fixed_point.h"
 #include "provenance.h"
 #include "vectorizer.h"
 
@@ -24,7 +25,11 @@ constexpr double kEdgeOnRelative = 1e-9;
 // Projected pieces whose doubled area is below this fraction of their squared size are
 // segments (as in torchvec/projection.py): dropped.
 constexpr double kDegenerateRelArea = 1e-15;
-// Relative enlargement of the window around the light's projection.
+// Smaller batches run on the calling thread: waking a thread team costs more than they
+// take, and on a loaded machine it may cost milliseconds (10x slower tests were measured).
+constexpr std::int64_t kMinParallelPoints = 256;
+constexpr std::int64_t kMinParallelBeams = 16;
+// Relative enlargement of the window (about its centroid) around the light's projection.
 constexpr double kWindowMargin = 1e-6;
 
 inline double dot3(const double* a, const double* b) { return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]; }
@@ -76,8 +81,143 @@ void image_basis(const double* a, double* u, double* v) {
 
 struct PointBeams {
   ShadowBeams beams;
-  std::string error;
+  std::vector<double> scratch;
 };
+
+// Counter-clockwise convex hull (Andrew's monotone chain, collinear points dropped) of the
+// points xy [n][2] into hull [k][2]; returns k, or 0 when k would exceed kMaxWindowHull
+// (then the caller's bounding box is used instead) or the points are collinear.
+int convex_hull(const std::vector<double>& xy, double* hull) {
+  const std::size_t n = xy.size() / 2;
+  std::vector<std::pair<double, double>> p(n);
+  for (std::size_t i = 0; i < n; ++i) p[i] = {xy[2 * i], xy[2 * i + 1]};
+  std::sort(p.begin(), p.end());
+  p.erase(std::unique(p.begin(), p.end()), p.end());
+  if (p.size() < 3) return 0;
+  auto turn = [](const std::pair<double, double>& o, const std::pair<double, double>& a,
+                 const std::pair<double, double>& b) {
+    return (a.first - o.first) * (b.second - o.second) - (a.second - o.second) * (b.first - o.first);
+  };
+  std::vector<std::pair<double, double>> h(2 * p.size());
+  std::size_t k = 0;
+  for (std::size_t i = 0; i < p.size(); ++i) {
+    while (k >= 2 && turn(h[k - 2], h[k - 1], p[i]) <= 0) --k;
+    h[k++] = p[i];
+  }
+  for (std::size_t i = p.size() - 1, t = k + 1; i-- > 0;) {
+    while (k >= t && turn(h[k - 2], h[k - 1], p[i]) <= 0) --k;
+    h[k++] = p[i];
+  }
+  k -= 1;  // the last point repeats the first
+  if (k < 3) return 0;
+  if (k > std::size_t(kMaxWindowHull)) {
+    // Too many corners: the bounding box (counter-clockwise) encloses them all.
+    double x0 = h[0].first, x1 = x0, y0 = h[0].second, y1 = y0;
+    for (std::size_t i = 1; i < k; ++i) {
+      x0 = std::min(x0, h[i].first), x1 = std::max(x1, h[i].first);
+      y0 = std::min(y0, h[i].second), y1 = std::max(y1, h[i].second);
+    }
+    const double box[8] = {x0, y0, x1, y0, x1, y1, x0, y1};
+    std::copy(box, box + 8, hull);
+    return 4;
+  }
+  for (std::size_t i = 0; i < k; ++i) hull[2 * i] = h[i].first, hull[2 * i + 1] = h[i].second;
+  return int(k);
+}
+
+// The engine rounds its window to fixed point; it needs every corner to turn strictly left.
+bool strictly_convex_in_fixed_point(const double* w, int k) {
+  for (int i = 0; i < k; ++i) {
+    const Point a{to_fixed(w[2 * i]), to_fixed(w[2 * i + 1])};
+    const Point b{to_fixed(w[2 * ((i + 1) % k)]), to_fixed(w[2 * ((i + 1) % k) + 1])};
+    const Point c{to_fixed(w[2 * ((i + 2) % k)]), to_fixed(w[2 * ((i + 2) % k) + 1])};
+    if (cross(a, b, c) <= 0) return false;
+  }
+  return true;
+}
+
+// Append one beam: frame (u, v, a), image window (cx, cy, hx, hy), the engine's window
+// corners in [-1, 1]^2 (k of them), near and far along a.
+void push_beam(ShadowBeams& b, const double* p, std::int64_t s, std::int64_t l, const double* u, const double* v,
+               const double* a, const double* win, const double* engine_window, int k, double z0, double z1) {
+  b.point.push_back(s);
+  b.light.push_back(l);
+  b.frame.insert(b.frame.end(), u, u + 3);
+  b.frame.insert(b.frame.end(), v, v + 3);
+  b.frame.insert(b.frame.end(), a, a + 3);
+  b.window.insert(b.window.end(), win, win + 4);
+  for (int w = 0; w < kMaxWindowHull; ++w) {
+    const int c = std::min(w, k - 1);  // unused slots repeat the last corner
+    b.hull.push_back(engine_window[2 * c]);
+    b.hull.push_back(engine_window[2 * c + 1]);
+  }
+  b.hull_size.push_back(k);
+  b.near.push_back(kNearFraction * z0);
+  b.far.push_back(z1 * (1.0 + 1e-6));
+  const double cu[4] = {-1.0, 1.0, 1.0, -1.0}, cv[4] = {-1.0, -1.0, 1.0, 1.0};
+  for (int w = 0; w < 4; ++w) {
+    const double X = win[0] + cu[w] * win[2], Y = win[1] + cv[w] * win[3];
+    for (int c = 0; c < 3; ++c) b.corners.push_back(p[c] + a[c] + X * u[c] + Y * v[c]);
+  }
+}
+
+// A light too wide for one beam: up to five beams through the faces of a cube around the
+// normal (n, +-t, +-b; the face -n is below the horizon). The faces tile the sphere, so
+// the pieces of the light add up exactly; their cuts are constant planes (WINDOW_EDGE).
+void split_beams(const ShadowInputs& in, const std::vector<std::int64_t>& faces, const double* p, const double* n,
+                 std::int64_t s, std::int64_t l, PointBeams& res) {
+  double t[3], bt[3];
+  image_basis(n, t, bt);
+  const double* cube[3] = {n, t, bt};
+  static const double square[8] = {-1.0, -1.0, 1.0, -1.0, 1.0, 1.0, -1.0, 1.0};
+  static const double unit_window[4] = {0.0, 0.0, 1.0, 1.0};
+  std::vector<double> poly, next;
+  for (int axis = 0; axis < 5; ++axis) {
+    const double sign = (axis == 0 || axis % 2 == 1) ? 1.0 : -1.0;
+    double a[3], u[3], v[3];
+    const double* base = cube[(axis + 1) / 2];
+    for (int c = 0; c < 3; ++c) a[c] = sign * base[c];
+    const double* side = axis == 0 ? t : n;  // a cube axis orthogonal to a
+    for (int c = 0; c < 3; ++c) u[c] = side[c];
+    cross3(u, a, v);  // u x v = -a, v is a cube axis too
+    // Clip the front faces to the pyramid |u.d| <= a.d, |v.d| <= a.d and bound a.d there.
+    double z0 = std::numeric_limits<double>::infinity(), z1 = 0.0;
+    for (const std::int64_t f : faces) {
+      const double* vf = in.triangles + 9 * f;
+      if (face_side(vf, p) <= 0) continue;
+      poly.clear();
+      for (int k = 0; k < 3; ++k) {
+        double d[3];
+        sub3(vf + 3 * k, p, d);
+        poly.insert(poly.end(), d, d + 3);
+      }
+      for (int plane = 0; plane < 4 && !poly.empty(); ++plane) {
+        const double* w = plane < 2 ? u : v;
+        const double ws = plane % 2 == 0 ? -1.0 : 1.0;
+        auto g = [&](const double* d) { return dot3(a, d) + ws * dot3(w, d); };
+        next.clear();
+        const std::size_t m = poly.size() / 3;
+        for (std::size_t i = 0; i < m; ++i) {
+          const double* x = &poly[3 * i];
+          const double* y = &poly[3 * ((i + 1) % m)];
+          const double gx = g(x), gy = g(y);
+          if (gx >= 0) next.insert(next.end(), x, x + 3);
+          if ((gx >= 0) != (gy >= 0)) {
+            const double r = gx / (gx - gy);
+            for (int c = 0; c < 3; ++c) next.push_back(x[c] + r * (y[c] - x[c]));
+          }
+        }
+        poly.swap(next);
+      }
+      for (std::size_t i = 0; i < poly.size() / 3; ++i) {
+        const double z = dot3(a, &poly[3 * i]);
+        z0 = std::min(z0, z), z1 = std::max(z1, z);
+      }
+    }
+    if (!(z0 > 0.0 && z1 >= z0)) continue;  // the light misses this face of the cube
+    push_beam(res.beams, p, s, l, u, v, a, unit_window, square, 4, z0, z1);
+  }
+}
 
 void setup_point(const ShadowInputs& in, const std::vector<std::vector<std::int64_t>>& by_light, std::int64_t s,
                  double cos_max, PointBeams& res) {
@@ -112,46 +252,78 @@ void setup_point(const ShadowInputs& in, const std::vector<std::vector<std::int6
       for (std::size_t k = 0; k < m && ok; ++k) ok = dot3(a, &dirs[3 * k]) >= cos_max * norm3(&dirs[3 * k]);
     }
     if (!ok) {
-      res.error = "light " + std::to_string(l) + " subtends more than the beam limit around its axis as seen from point " +
-                  std::to_string(s) + " (too close to the light: split the light into smaller faces or move the point)";
-      return;
+      split_beams(in, by_light[l], p, n, s, std::int64_t(l), res);
+      continue;
     }
     double u[3], v[3];
     image_basis(a, u, v);
-    double x0 = std::numeric_limits<double>::infinity(), x1 = -x0, y0 = x0, y1 = -x0, z0 = x0, z1 = 0.0;
+    std::vector<double>& xy = res.scratch;
+    xy.clear();
+    double z0 = std::numeric_limits<double>::infinity(), z1 = 0.0;
     for (std::size_t k = 0; k < m; ++k) {
       const double* d = &dirs[3 * k];
       const double z = dot3(a, d);
-      const double x = dot3(u, d) / z, y = dot3(v, d) / z;
-      x0 = std::min(x0, x), x1 = std::max(x1, x), y0 = std::min(y0, y), y1 = std::max(y1, y);
+      xy.push_back(dot3(u, d) / z);
+      xy.push_back(dot3(v, d) / z);
       z0 = std::min(z0, z), z1 = std::max(z1, z);
     }
-    double hx = 0.5 * (x1 - x0), hy = 0.5 * (y1 - y0);
-    const double margin = kWindowMargin * std::max(hx, hy);
-    if (!(margin > 0.0)) continue;  // the light's projection is a point: nothing to see
-    hx += margin, hy += margin;
-    const double cx = 0.5 * (x0 + x1), cy = 0.5 * (y0 + y1);
-    ShadowBeams& b = res.beams;
-    b.point.push_back(s);
-    b.light.push_back(std::int64_t(l));
-    b.frame.insert(b.frame.end(), u, u + 3);
-    b.frame.insert(b.frame.end(), v, v + 3);
-    b.frame.insert(b.frame.end(), a, a + 3);
-    const double win[4] = {cx, cy, hx, hy};
-    b.window.insert(b.window.end(), win, win + 4);
-    b.near.push_back(kNearFraction * z0);
-    b.far.push_back(z1 * (1.0 + 1e-6));
-    const double cu[4] = {-1.0, 1.0, 1.0, -1.0}, cv[4] = {-1.0, -1.0, 1.0, 1.0};
-    for (int w = 0; w < 4; ++w) {
-      const double X = cx + cu[w] * hx, Y = cy + cv[w] * hy;
-      for (int c = 0; c < 3; ++c) b.corners.push_back(p[c] + a[c] + X * u[c] + Y * v[c]);
+    double hull[2 * kMaxWindowHull];
+    const int k = convex_hull(xy, hull);
+    if (k < 3) continue;  // the light's projection has no area: nothing to see
+    // Enlarge about the centroid so that the light's own edges lie strictly inside.
+    double gx = 0.0, gy = 0.0;
+    for (int w = 0; w < k; ++w) gx += hull[2 * w], gy += hull[2 * w + 1];
+    gx /= k, gy /= k;
+    double x0 = std::numeric_limits<double>::infinity(), x1 = -x0, y0 = x0, y1 = -x0;
+    for (int w = 0; w < k; ++w) {
+      hull[2 * w] = gx + (1.0 + kWindowMargin) * (hull[2 * w] - gx);
+      hull[2 * w + 1] = gy + (1.0 + kWindowMargin) * (hull[2 * w + 1] - gy);
+      x0 = std::min(x0, hull[2 * w]), x1 = std::max(x1, hull[2 * w]);
+      y0 = std::min(y0, hull[2 * w + 1]), y1 = std::max(y1, hull[2 * w + 1]);
     }
+    const double hx = 0.5 * (x1 - x0), hy = 0.5 * (y1 - y0);
+    if (!(hx > 0.0 && hy > 0.0)) continue;
+    const double win[4] = {0.5 * (x0 + x1), 0.5 * (y0 + y1), hx, hy};
+    for (int w = 0; w < k; ++w) {  // into the engine's [-1, 1]^2
+      hull[2 * w] = std::clamp((hull[2 * w] - win[0]) / hx, -1.0, 1.0);
+      hull[2 * w + 1] = std::clamp((hull[2 * w + 1] - win[1]) / hy, -1.0, 1.0);
+    }
+    if (!strictly_convex_in_fixed_point(hull, k)) {
+      // Corners that rounding merges or straightens (a sliver of a light seen edge-on):
+      // the bounding box, which always is a valid window, encloses the light as well.
+      static const double square[8] = {-1.0, -1.0, 1.0, -1.0, 1.0, 1.0, -1.0, 1.0};
+      push_beam(res.beams, p, s, std::int64_t(l), u, v, a, win, square, 4, z0, z1);
+      continue;
+    }
+    push_beam(res.beams, p, s, std::int64_t(l), u, v, a, win, hull, k, z0, z1);
   }
 }
 
 template <class T>
 void append(std::vector<T>& dst, const std::vector<T>& src) {
   dst.insert(dst.end(), src.begin(), src.end());
+}
+
+// True when the projected triangle xyz (x, y, depth rows) and the convex CCW window
+// (k corners) are strictly apart along one of their edges (separating axis theorem).
+bool separated(const double (*xyz)[3], const double* win, int k) {
+  for (int w = 0; w < k; ++w) {
+    const double ax = win[2 * w], ay = win[2 * w + 1];
+    const double bx = win[2 * ((w + 1) % k)] - ax, by = win[2 * ((w + 1) % k) + 1] - ay;
+    bool all_out = true;
+    for (int j = 0; j < 3 && all_out; ++j) all_out = bx * (xyz[j][1] - ay) - by * (xyz[j][0] - ax) < 0.0;
+    if (all_out) return true;
+  }
+  const double turn = (xyz[1][0] - xyz[0][0]) * (xyz[2][1] - xyz[0][1]) - (xyz[1][1] - xyz[0][1]) * (xyz[2][0] - xyz[0][0]);
+  const double sign = turn > 0.0 ? 1.0 : -1.0;
+  for (int j = 0; j < 3; ++j) {
+    const double ax = xyz[j][0], ay = xyz[j][1];
+    const double bx = xyz[(j + 1) % 3][0] - ax, by = xyz[(j + 1) % 3][1] - ay;
+    bool all_out = true;
+    for (int w = 0; w < k && all_out; ++w) all_out = sign * (bx * (win[2 * w + 1] - ay) - by * (win[2 * w] - ax)) < 0.0;
+    if (all_out) return true;
+  }
+  return false;
 }
 
 // What one beam hands to the concatenation (piece ids local to the beam).
@@ -172,6 +344,7 @@ void run_beam(const ShadowInputs& in, const ShadowBeams& beams, std::int64_t bi,
   thread_local std::vector<std::int64_t> labels;
   thread_local std::vector<Piece> pieces;
   thread_local std::vector<std::int32_t> out_id;
+  thread_local std::vector<std::int64_t> order;
   tri.clear(), labels.clear(), pieces.clear();
   const std::int64_t s = beams.point[bi], l = beams.light[bi];
   const double* p = in.points + 3 * s;
@@ -182,6 +355,8 @@ void run_beam(const ShadowInputs& in, const ShadowBeams& beams, std::int64_t bi,
   const double hx = beams.window[4 * bi + 2], hy = beams.window[4 * bi + 3];
   const double near = beams.near[bi];
   const std::int64_t own = in.own_face[s];
+  const double* win = &beams.hull[2 * kMaxWindowHull * bi];
+  const int k = int(beams.hull_size[bi]);
 
   auto add_piece = [&](const Piece& pc, const double (*d)[3], std::int64_t label) {
     double xyz[3][3];
@@ -196,6 +371,7 @@ void run_beam(const ShadowInputs& in, const ShadowBeams& beams, std::int64_t bi,
     const double area2 = std::fabs(e1x * e2y - e1y * e2x);
     const double size2 = std::max(e1x * e1x + e1y * e1y, e2x * e2x + e2y * e2y);
     if (!(area2 > kDegenerateRelArea * size2)) return;
+    if (separated(xyz, win, k)) return;  // misses the light's outline: the engine would drop it
     for (int j = 0; j < 3; ++j) tri.insert(tri.end(), xyz[j], xyz[j] + 3);
     labels.push_back(label);
     pieces.push_back(pc);
@@ -244,11 +420,19 @@ void run_beam(const ShadowInputs& in, const ShadowBeams& beams, std::int64_t bi,
   }
   const std::int64_t n = std::int64_t(labels.size());
   if (n == 0) return;
-  static const double window[8] = {-1.0, -1.0, 1.0, -1.0, 1.0, 1.0, -1.0, 1.0};
   VectorizeOptions opt;
   opt.split_penetrating = true;
-  engine.reset(window, 4, tri.data(), labels.data(), n, opt);
-  engine.insert_all();
+  engine.reset(&beams.hull[2 * kMaxWindowHull * bi], int(beams.hull_size[bi]), tri.data(), labels.data(), n, opt);
+  // Nearest first: the result does not depend on the order (paper §4), but the Visibility
+  // BVH's depth bounds then reject most of what lies behind (the light comes last).
+  order.resize(std::size_t(n));
+  for (std::int64_t i = 0; i < n; ++i) order[i] = i;
+  auto nearest = [&](std::int64_t i) { return std::min({tri[9 * i + 2], tri[9 * i + 5], tri[9 * i + 8]}); };
+  std::sort(order.begin(), order.end(), [&](std::int64_t x, std::int64_t y) {
+    const double dx = nearest(x), dy = nearest(y);
+    return dx < dy || (dx == dy && x < y);
+  });
+  for (const std::int64_t i : order) engine.insert(i);
 
   out_id.assign(std::size_t(n), -1);
   auto piece_id = [&](std::int64_t i) -> std::int64_t {
@@ -297,16 +481,17 @@ void setup_shadow_beams(const ShadowInputs& in, double max_half_angle, ShadowBea
   const double cos_max = std::cos(max_half_angle);
   std::vector<PointBeams> per(std::size_t(in.num_points));
 #ifdef TORCHVEC_WITH_OPENMP
-#pragma omp parallel for schedule(dynamic, 64)
+#pragma omp parallel for schedule(dynamic, 64) if (in.num_points >= kMinParallelPoints)
 #endif
   for (std::int64_t s = 0; s < in.num_points; ++s) setup_point(in, by_light, s, cos_max, per[s]);
   out = ShadowBeams{};
   for (const PointBeams& r : per) {
-    if (!r.error.empty()) throw std::invalid_argument(r.error);
     append(out.point, r.beams.point);
     append(out.light, r.beams.light);
     append(out.frame, r.beams.frame);
     append(out.window, r.beams.window);
+    append(out.hull, r.beams.hull);
+    append(out.hull_size, r.beams.hull_size);
     append(out.near, r.beams.near);
     append(out.far, r.beams.far);
     append(out.corners, r.beams.corners);
@@ -318,7 +503,7 @@ void shadow_beam_polygons(const ShadowInputs& in, const ShadowBeams& beams, cons
   const std::int64_t nb = beams.count();
   std::vector<BeamResult> per(static_cast<std::size_t>(nb));
 #ifdef TORCHVEC_WITH_OPENMP
-#pragma omp parallel
+#pragma omp parallel if (nb >= kMinParallelBeams)
 #endif
   {
     Vectorizer engine;  // one engine (and its scratch) per thread
