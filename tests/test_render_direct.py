@@ -16,7 +16,7 @@ import torch
 import direct_oracle
 import unshadowed_lights
 import torchvec
-from torchvec import direct
+from torchvec import direct, pixel_groups
 from torchvec.camera import Camera
 
 pytestmark = pytest.mark.filterwarnings("error::torchvec.render.ProvenanceMismatchWarning")
@@ -113,7 +113,7 @@ def test_group_pixel_pieces_invariants():
     face = torch.randint(0, 30, (n,), generator=g)
     normal = torch.nn.functional.normalize(torch.randn(30, 3, generator=g, dtype=D), dim=1)[face]
     obj = face // 10
-    groups = direct.group_pixel_pieces(pixel, area, normal, obj, face)
+    groups = pixel_groups.group_pixel_pieces(pixel, area, normal, obj, face)
     seeds = groups.group_seed
     assert torch.equal(groups.entry_group[seeds], torch.arange(seeds.shape[0]))
     joined = 0
