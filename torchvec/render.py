@@ -38,7 +38,7 @@ from .triangles import TriangleSet
 
 __all__ = ["ProvenanceMismatchWarning", "RenderResult", "Renderer", "render"]
 
-MODES = ("albedo",)
+MODES = ("albedo", "direct")
 
 _IMAGE_WINDOW = ((-1.0, -1.0), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0))
 
@@ -205,6 +205,8 @@ def render(scene, mode: str = "albedo", *, tile: int = 16, aovs: bool = False, s
             albedo, a conductor's specular reflectance, a TwoSided's inner material's colour;
             area lights occlude like any surface and show their material's colour, black
             for an emit-only light).
+            ``"direct"``: linear-RGB radiance lit by the scene's area lights, with exact
+            soft shadows and analytic shading (``torchvec.direct``; paper §3.2, §5.2).
         tile: beam size in pixels handed to the visibility engine, a power of two (1 = one
             beam per pixel as in the paper); performance only, the image does not depend on it.
         aovs: also return coverage and dominant-face ids (:class:`RenderResult`).
@@ -215,11 +217,16 @@ def render(scene, mode: str = "albedo", *, tile: int = 16, aovs: bool = False, s
     Returns:
         ``[H, W, 3]`` image (float32, or float64 if any scene input is float64), or a
         :class:`RenderResult` when ``aovs`` is True. Gradients reach every mesh's vertices,
-        the camera's origin/target/up/fov, the albedo and the background.
+        the camera's origin/target/up/fov, the albedo and the background; in ``"direct"``
+        mode also the area lights' vertices and radiance and every material parameter
+        (albedo, alpha, specular reflectance), through shadows and shading alike.
 
     Raises:
         TypeError: ``scene`` is not a Scene.
-        ValueError: unknown ``mode``, bad ``tile``, or any invalid scene input (named).
+        ValueError: unknown ``mode``, bad ``tile``, or any invalid scene input (named);
+            ``aovs=True`` with ``mode="direct"``.
+        NotImplementedError: ``mode="direct"`` with a ``PointLight`` or a perfect-mirror
+            ``Conductor`` (named).
 
     Example:
         >>> import torchvec
@@ -238,6 +245,14 @@ def render(scene, mode: str = "albedo", *, tile: int = 16, aovs: bool = False, s
         raise ValueError(f"tile must be a positive int, got {tile!r}")
     scene.validate()
     out_dtype = scene.float_dtype()
+    if mode == "direct":
+        if aovs:
+            raise ValueError("aovs=True is only available with mode='albedo'")
+        # Imported here: torchvec.direct reuses this module's vertex rebuild.
+        from .direct import render_direct
+
+        image = render_direct(scene, tile=tile, split_penetrating=split_penetrating)
+        return image.reshape(scene.camera.height, scene.camera.width, 3).to(out_dtype)
     cam = scene.camera
     width, height = cam.width, cam.height
     num_pixels = width * height

@@ -1,0 +1,294 @@
+"""Noise-free direct lighting from polygonal area lights: ``render(scene, mode="direct")``.
+
+Paper §3.2 and Appendix A (a hybrid of per-pixel primary visibility and a few point-to-
+region integrals per pixel) with §5.2 (shading from area lights, Eqs. 8-10, 14):
+
+1. Primary visibility: the exact visible polygons of every pixel (``pixel_polygons``, the
+   albedo mode's machinery), their vertices rebuilt differentiably from provenance, their
+   areas and first moments integrated in image NDC.
+2. Grouping (paper §3.2, after Wang et al. 2015): the visible pieces (convex polygons) of a
+   pixel are put into at most ``MAX_GROUPS`` groups (``torchvec.pixel_groups``, which says
+   the rule and why).
+3. One shading point per group: the group's area-weighted centroid in image NDC, lifted
+   onto the plane of the group's representative face along the camera ray through it.
+   Its normal is that face's geometric normal, flipped toward the viewer for two-sided
+   materials (one-sided materials seen from behind are black and are not shaded).
+4. Shadow beams (``torchvec.shadow_beams.visible_light_polygons``, paper §5.2): the visible
+   parts of the emitters as spherical polygons from each shading point, clipped to its
+   horizon, expressed in the LTC shading frame (``shading_frame``).
+5. Integrals, per member piece of the group with its face's own material parameters:
+   Diffuse ``albedo * L * E`` with ``E = polygon_irradiance`` (the cosine integral / pi, so
+   ``albedo / pi * integral of cos`` is ``albedo * E``); RoughConductor
+   ``specular_reflectance * L * ggx_specular_integral`` (LTC, F = 1 as Mitsuba's
+   ``material="none"``). Emitters wound counter-clockwise seen from the point give a
+   negative signed integral (the shading package's convention), hence the sign flips below.
+6. Pixel = sum over its pieces of area fraction x that piece's radiance, + the emitters seen
+   directly (their front side only; radiance x coverage) + the background's share.
+
+Everything after the engine's discrete answers (which polygons, which light fragments) is
+differentiable torch, so one backward pass reaches mesh and light vertices (receivers and
+occluders), light radiance, albedo, alpha, specular reflectance, camera and background.
+
+Convention:
+    As ``torchvec.render``: ``[H, W, 3]`` linear RGB, box-filtered pixels (the mean over
+    each pixel's footprint), float64 if any float scene input is float64 else float32;
+    computed in float64. Front faces: counter-clockwise winding, normal
+    ``(v1 - v0) x (v2 - v0)`` (Mitsuba 3).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from .pixel_beams import pixel_polygons
+from .pixel_groups import (
+    MAX_GROUPS,
+    group_pixel_pieces,
+    lift_to_planes,
+    polygon_moments,
+    ragged_rows,
+    shading_centroids,
+)
+from .projection import project_scene
+from .shading import ggx_specular_integral, polygon_irradiance, roughness_from_alpha, shading_frame
+
+__all__ = ["MAX_GROUPS", "SurfaceTable", "render_direct", "shade_members", "surface_table"]
+
+# Material kinds per face in a SurfaceTable.
+BLACK, DIFFUSE, GGX = 0, 1, 2
+
+_IMAGE_WINDOW = ((-1.0, -1.0), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0))
+
+
+@dataclass
+class SurfaceTable:
+    """What the direct renderer needs to know per face of the scene geometry.
+
+    Attributes:
+        triangles: float64 ``[F, 3, 3]`` world space, differentiable (meshes, then lights).
+        object_index: int64 ``[F]`` the object (mesh or light) each face belongs to.
+        emitter: int64 ``[F]`` light index of emitting faces, else -1.
+        kind: int64 ``[F]`` ``BLACK`` (no reflection), ``DIFFUSE`` or ``GGX``.
+        two_sided: bool ``[F]``: shades both sides (the normal is flipped toward the viewer).
+        albedo: float64 ``[F, 3]`` diffuse reflectance (0 where not diffuse).
+        alpha: float64 ``[F]`` GGX alpha (1 where not GGX; unused there).
+        specular: float64 ``[F, 3]`` GGX specular reflectance (0 where not GGX).
+        radiance: float64 ``[F, 3]`` emitted radiance from the front side (0 where not emitting).
+    """
+
+    triangles: torch.Tensor
+    object_index: torch.Tensor
+    emitter: torch.Tensor
+    kind: torch.Tensor
+    two_sided: torch.Tensor
+    albedo: torch.Tensor
+    alpha: torch.Tensor
+    specular: torch.Tensor
+    radiance: torch.Tensor
+
+    @property
+    def num_faces(self) -> int:
+        return self.triangles.shape[0]
+
+
+def face_normals(triangles: torch.Tensor) -> torch.Tensor:
+    """Unit geometric normals ``[F, 3]`` = normalize((v1 - v0) x (v2 - v0)) (front side)."""
+    n = torch.linalg.cross(triangles[:, 1] - triangles[:, 0], triangles[:, 2] - triangles[:, 0], dim=1)
+    return torch.nn.functional.normalize(n, dim=1)
+
+
+def surface_table(scene) -> SurfaceTable:
+    """Per-face materials and emission of ``scene`` for the direct renderer.
+
+    Raises:
+        NotImplementedError: a ``PointLight`` (direct mode integrates area lights only) or a
+            perfect-mirror ``Conductor`` (needs reflected beams, paper §5.4), named.
+        TypeError: a material of a type the direct renderer does not know, named.
+    """
+    from .lights import AreaLight, PointLight
+    from .materials import Conductor, Diffuse, RoughConductor, TwoSided
+
+    for i, light in enumerate(scene.lights):
+        if isinstance(light, PointLight):
+            raise NotImplementedError(
+                f"mode='direct' integrates area lights only: scene.lights[{i}] ('{light.name}') is a PointLight"
+            )
+        if not isinstance(light, AreaLight):
+            raise TypeError(f"scene.lights[{i}] must be an AreaLight, got {type(light).__name__}")
+    geo = scene.geometry()
+    f64 = torch.float64
+    kind, two_sided, albedo, alpha, specular, radiance = [], [], [], [], [], []
+    for o, item in enumerate(geo.objects):
+        lo, hi = int(geo.face_offsets[o]), int(geo.face_offsets[o + 1])
+        nf = hi - lo
+        if nf == 0:
+            continue
+        mat = geo.materials[o]
+        two = isinstance(mat, TwoSided)
+        base = mat.material if two else mat
+        zeros3 = torch.zeros(nf, 3, dtype=f64)
+        a_rows, s_rows, al_rows, k = zeros3, zeros3, torch.ones(nf, dtype=f64), BLACK
+        if isinstance(base, Diffuse):
+            a_rows, k = base.face_albedo(nf).to(f64), DIFFUSE
+        elif isinstance(base, RoughConductor):
+            al_rows, s_rows, k = base.face_alpha(nf).to(f64), base.face_specular(nf).to(f64), GGX
+        elif isinstance(base, Conductor):
+            raise NotImplementedError(
+                f"mode='direct' does not render the perfect mirror Conductor '{base.name}' of '{item.name}' "
+                "(mirror reflections need reflected beams, paper §5.4); use a RoughConductor"
+            )
+        elif base is not None:
+            raise TypeError(f"mode='direct' cannot shade material {type(base).__name__} of '{item.name}'")
+        kind.append(torch.full((nf,), k, dtype=torch.int64))
+        two_sided.append(torch.full((nf,), two, dtype=torch.bool))
+        albedo.append(a_rows)
+        alpha.append(al_rows)
+        specular.append(s_rows)
+        radiance.append(item.face_radiance().to(f64) if isinstance(item, AreaLight) else zeros3)
+    return SurfaceTable(
+        geo.triangles, geo.object_index, geo.emitter, torch.cat(kind), torch.cat(two_sided),
+        torch.cat(albedo), torch.cat(alpha), torch.cat(specular), torch.cat(radiance),
+    )
+
+
+def _light_polygons(table: SurfaceTable, points, normals, own_face):
+    # Imported here: the shadow-beam op is a separate part of the library (issue 4 part B).
+    from .shadow_beams import visible_light_polygons
+
+    return visible_light_polygons(table.triangles, table.emitter, points, normals, own_face)
+
+
+def shade_members(
+    table: SurfaceTable,
+    points: torch.Tensor,
+    normals: torch.Tensor,
+    own_face: torch.Tensor,
+    member_group: torch.Tensor,
+    member_face: torch.Tensor,
+    camera_origin: torch.Tensor,
+) -> torch.Tensor:
+    """Reflected radiance ``[M, 3]`` of member faces, each shaded at its group's point.
+
+    Args:
+        table: the scene's :class:`SurfaceTable`.
+        points, normals: float64 ``[G, 3]`` shading points and unit oriented normals.
+        own_face: int64 ``[G]`` the representative face of each group (not in its beams).
+        member_group: int64 ``[M]`` group of each member; member_face: int64 ``[M]`` its face.
+        camera_origin: float ``[3]``, for the view direction.
+
+    Returns:
+        float64 ``[M, 3]``: ``L_o`` of each member with its own material parameters.
+    """
+    num_groups, num_members = points.shape[0], member_face.shape[0]
+    out = torch.zeros(num_members, 3, dtype=torch.float64)
+    if num_groups == 0 or num_members == 0:
+        return out
+    light = _light_polygons(table, points, normals, own_face)
+    if light.point.numel() == 0:
+        return out
+    view = camera_origin.to(torch.float64) - points
+    frame, cos_view = shading_frame(normals, view)  # rows T1, T2, N per group
+    counts = light.offsets[1:] - light.offsets[:-1]
+    vert_point = torch.repeat_interleave(light.point, counts, output_size=light.directions.shape[0])
+    local = torch.einsum("vij,vj->vi", frame[vert_point], light.directions.to(torch.float64))
+    emitted = table.radiance[light.face]  # [P, 3]
+    kind = table.kind[member_face]
+
+    diffuse = (kind == DIFFUSE).nonzero().squeeze(1)
+    if diffuse.numel():
+        # Counter-clockwise seen from the point: the signed form factor is negative.
+        form = -polygon_irradiance(local, light.offsets)  # [P]
+        irradiance = torch.zeros(num_groups, 3, dtype=torch.float64).index_add(0, light.point, form.unsqueeze(1) * emitted)
+        mf = member_face[diffuse]
+        out = out.index_add(0, diffuse, table.albedo[mf] * irradiance[member_group[diffuse]])
+
+    glossy = (kind == GGX).nonzero().squeeze(1)
+    if glossy.numel():
+        # One LTC integral per (member, light polygon of its group): the roughness is the
+        # member's own, the frame and view are the group's.
+        by_point = torch.argsort(light.point, stable=True)
+        per_group = torch.bincount(light.point, minlength=num_groups)
+        group_start = torch.cumsum(per_group, 0) - per_group
+        g = member_group[glossy]
+        n_pairs = per_group[g]
+        pair_off = torch.cumsum(n_pairs, 0) - n_pairs
+        total = int(n_pairs.sum())
+        if total:
+            pair_member = torch.repeat_interleave(torch.arange(glossy.shape[0]), n_pairs, output_size=total)
+            within = torch.arange(total) - pair_off[pair_member]
+            pair_poly = by_point[group_start[g][pair_member] + within]
+            vidx, poff = ragged_rows(light.offsets, pair_poly)
+            mf = member_face[glossy][pair_member]
+            rough = roughness_from_alpha(table.alpha[mf])
+            spec = -ggx_specular_integral(local[vidx], poff, rough, cos_view[g][pair_member], f0=1.0)
+            radiance = torch.zeros(glossy.shape[0], 3, dtype=torch.float64).index_add(
+                0, pair_member, spec.unsqueeze(1) * emitted[pair_poly]
+            )
+            out = out.index_add(0, glossy, table.specular[member_face[glossy]] * radiance)
+    return out
+
+
+def render_direct(scene, *, tile: int = 16, split_penetrating: bool = True) -> torch.Tensor:
+    """Direct-lighting image ``[H * W, 3]`` float64 of a validated ``scene``.
+
+    See the module docstring for the method; ``torchvec.render(scene, mode="direct")`` is
+    the public entry point (input checks, reshape and output dtype).
+    """
+    # Imported here: render imports this module for its "direct" branch.
+    from .render import _rebuild_vertices
+
+    table = surface_table(scene)
+    camera = scene.camera
+    width, height = camera.width, camera.height
+    num_pixels = width * height
+    background = scene.background.to(torch.float64)
+    color = torch.zeros(num_pixels, 3, dtype=torch.float64)
+    cover = torch.zeros(num_pixels, dtype=torch.float64)
+    # Rows of scene.geometry() (meshes, then area lights), as the table's.
+    proj = project_scene(scene)
+    ndc, source = proj.triangles, proj.global_face
+    if ndc.shape[0]:
+        polys = pixel_polygons(ndc.detach(), width, height, tile=tile, split_penetrating=split_penetrating)
+        window = torch.tensor(_IMAGE_WINDOW, dtype=torch.float64)
+        verts = _rebuild_vertices(polys, ndc, window, min(2.0 / width, 2.0 / height))
+        pixel_area = (2.0 / width) * (2.0 / height)
+        area, moment = polygon_moments(verts, polys.offsets)
+        fg = (polys.triangle >= 0).nonzero().squeeze(1)
+        pixel = polys.pixel[fg]
+        face = source[polys.triangle[fg]]
+        weight = area[fg] / pixel_area
+        cover = cover.index_add(0, pixel, weight)
+
+        tris = table.triangles
+        normal = face_normals(tris)
+        origin = camera.origin.to(torch.float64)
+        facing = ((normal * (origin - tris[:, 0])).sum(1) > 0).detach()  # front side toward the camera
+
+        # Emitters seen directly: their radiance by coverage, from the front side only.
+        lit = facing[face] & (table.emitter[face] >= 0)
+        color = color.index_add(0, pixel[lit], weight[lit].unsqueeze(1) * table.radiance[face[lit]])
+
+        # Reflection: one entry per visible piece that reflects toward the camera.
+        shaded = (table.kind[face] != BLACK) & (facing[face] | table.two_sided[face])
+        if bool(shaded.any()):
+            rows = fg[shaded]
+            e_pixel, e_face = pixel[shaded], face[shaded]
+            e_area, e_moment = area[rows], moment[rows]
+            sign = torch.where(facing, 1.0, -1.0).to(torch.float64)
+            oriented = normal * sign.unsqueeze(1)  # toward the viewer (only two-sided faces flip)
+            groups = group_pixel_pieces(e_pixel, e_area, oriented[e_face], table.object_index[e_face], e_face)
+            centroid, seed_centroid = shading_centroids(verts, polys.offsets, rows, groups, e_area, e_moment)
+            rep = e_face[groups.group_seed]
+            points, ok = lift_to_planes(centroid, tris[rep], camera)
+            if not bool(ok.all()):
+                # A group centroid off the founder's face can miss its plane (grazing view);
+                # the founder piece's own centroid is on the face, so its ray always hits.
+                seed_points, _ = lift_to_planes(seed_centroid, tris[rep], camera)
+                points = torch.where(ok.unsqueeze(1), points, seed_points)
+            radiance = shade_members(table, points, oriented[rep], rep, groups.entry_group, e_face, origin)
+            color = color.index_add(0, e_pixel, weight[shaded].unsqueeze(1) * radiance)
+
+    # The visible polygons tile each pixel, so the background's share is 1 - coverage.
+    return color + (1.0 - cover).unsqueeze(1) * background
