@@ -3,8 +3,11 @@
 // visible, and recording where every vertex came from.
 #include "vectorizer.h"
 
+#include "edge_lines.h"
+
 #include <algorithm>
 #include <cmath>
+#include <cstring>
 #include <limits>
 #include <unordered_map>
 #include <utility>
@@ -55,50 +58,7 @@ void Vectorizer::reset(const double* window, int num_corners, const double* tria
   }
   depth_tol_ = kDepthTolerance * std::max(zscale, 1e-300);
 
-  canon_.resize(3 * n_);
-  {
-    struct Key {
-      double x0, y0, x1, y1;
-      bool operator==(const Key& o) const { return x0 == o.x0 && y0 == o.y0 && x1 == o.x1 && y1 == o.y1; }
-    };
-    struct KeyHash {
-      std::size_t operator()(const Key& k) const {
-        std::hash<double> h;
-        return h(k.x0) ^ (h(k.y0) * 3) ^ (h(k.x1) * 7) ^ (h(k.y1) * 13);
-      }
-    };
-    std::unordered_map<Key, std::int32_t, KeyHash> seen;
-    seen.reserve(std::size_t(3 * n_));
-    for (std::int64_t t = 0; t < n_; ++t) {
-      const double* v = tri_ + 9 * t;
-      for (int e = 0; e < 3; ++e) {
-        const std::int32_t id = std::int32_t(3 * t + e);
-        double x0 = v[3 * e], y0 = v[3 * e + 1], x1 = v[3 * ((e + 1) % 3)], y1 = v[3 * ((e + 1) % 3) + 1];
-        canon_[id] = id;
-        const bool in_guard = std::fabs(x0) <= kGuard && std::fabs(y0) <= kGuard && std::fabs(x1) <= kGuard &&
-                              std::fabs(y1) <= kGuard;
-        if (in_guard) {
-          const Point p{to_fixed(x0), to_fixed(y0)}, q{to_fixed(x1), to_fixed(y1)};
-          bool on_window = false;
-          for (int w = 0; w < k_ && !on_window && p != q; ++w) {
-            const Point& a = window_[w];
-            const Point& b = window_[(w + 1) % k_];
-            if (orient(a, b, p) == 0 && orient(a, b, q) == 0) {
-              canon_[id] = window_line(w);
-              on_window = true;
-            }
-          }
-          if (on_window) continue;
-        }
-        if (x1 < x0 || (x1 == x0 && y1 < y0)) {
-          std::swap(x0, x1);
-          std::swap(y0, y1);
-        }
-        auto it = seen.emplace(Key{x0, y0, x1, y1}, id).first;
-        canon_[id] = it->second;
-      }
-    }
-  }
+  canonical_edge_lines(tri_, n_, window_, canon_);
 
   for (int g = 0; g < 4; ++g) guard_line_[g] = add_line(LineRec{kGuardSide, g, -1});
 
@@ -329,7 +289,57 @@ void Vectorizer::clip_to_window(Ring& poly) {
 }
 
 void Vectorizer::insert_all() {
-  for (std::int64_t t = 0; t < n_; ++t) insert(t);
+  if (!opt_.depth_order) {
+    for (std::int64_t t = 0; t < n_; ++t) insert(t);
+    return;
+  }
+  // Front to back by nearest depth. The result does not depend on the order (paper §6),
+  // but the work does: a triangle inserted behind what is already there is pruned by the
+  // depth bounds near the root, while back to front (or mesh order) makes every triangle
+  // split the polygons it covers into residuals that later triangles must cut again. On
+  // the dragon this visits 3 leaves per triangle instead of 17.
+  //
+  // Any order is correct, so the key is the nearest depth to 32 bits (its top bits in an
+  // order-preserving integer form: about 6 significant digits), and the sort two stable
+  // radix passes over (key, index) words, a third of the cost of std::sort (which
+  // small beams, like the primary renderer's tiles, keep: the passes clear 2^16 counts).
+  std::vector<std::uint64_t>& order = w_.order;
+  std::vector<std::uint64_t>& tmp = w_.order_tmp;
+  order.resize(std::size_t(n_));
+  tmp.resize(std::size_t(n_));
+  for (std::int64_t t = 0; t < n_; ++t) {
+    std::uint64_t bits;
+    std::memcpy(&bits, &planes_[t].lo, sizeof bits);
+    bits = (bits >> 63) ? ~bits : bits | (std::uint64_t(1) << 63);
+    order[std::size_t(t)] = (bits & 0xffffffff00000000ull) | std::uint64_t(t);
+  }
+  if (n_ < (1 << 14)) {
+    std::sort(order.begin(), order.end());
+  } else {
+    std::vector<std::uint32_t>& count = w_.radix_count;
+    for (int shift = 32; shift < 64; shift += 16) {
+      count.assign((1 << 16) + 1, 0);
+      for (const std::uint64_t o : order) ++count[((o >> shift) & 0xffff) + 1];
+      for (std::size_t d = 0; d < (1 << 16); ++d) count[d + 1] += count[d];
+      for (const std::uint64_t o : order) tmp[count[(o >> shift) & 0xffff]++] = o;
+      order.swap(tmp);
+    }
+  }
+  auto index = [&](std::size_t i) { return std::int64_t(order[i] & 0xffffffffull); };
+  // Depth order visits the per-triangle arrays at random: fetch a few triangles ahead, or
+  // a quarter of the time goes to waiting for their first cache lines.
+  constexpr std::size_t kAhead = 8;
+  for (std::size_t i = 0; i < order.size(); ++i) {
+    if (i + kAhead < order.size()) {
+      const std::int64_t next = index(i + kAhead);
+      __builtin_prefetch(tri_ + 9 * next);
+      __builtin_prefetch(tri_ + 9 * next + 8);
+      __builtin_prefetch(&planes_[std::size_t(next)]);
+      __builtin_prefetch(labels_ + next);
+      __builtin_prefetch(&canon_[std::size_t(3 * next)]);
+    }
+    insert(index(i));
+  }
 }
 
 void Vectorizer::maybe_rebuild() {
@@ -390,7 +400,7 @@ void Vectorizer::insert(std::int64_t t64) {
   }
 
   for (const std::int32_t leaf : leaves) {
-    const VisiblePolygon& host = tree_.poly_of_leaf(leaf);
+    const VisiblePolygon& host = tree_.poly(leaf);
     const std::int32_t old = host.owner;
     // Separating axes first, on the host as it is: most leaves a triangle's box meets
     // are disjoint from it, and are rejected here without copying or cutting anything.
@@ -403,6 +413,16 @@ void Vectorizer::insert(std::int64_t t64) {
           break;
         }
       }
+      separated = all_right;
+    }
+    // Then the host's own edges: a host near a corner of the triangle is often cut off
+    // by none of the triangle's edges alone, and would be cut by two to learn that.
+    const std::size_t nh = host.ring.size();
+    for (std::size_t i = 0; i < nh && !separated; ++i) {
+      const Point& a = host.ring[i].p;
+      const Point& b = host.ring[i + 1 == nh ? 0 : i + 1].p;
+      bool all_right = true;
+      for (std::size_t j = 0; j < nt && all_right; ++j) all_right = cross(a, b, tri[j].p) <= 0;
       separated = all_right;
     }
     if (separated) continue;
@@ -427,8 +447,7 @@ void Vectorizer::insert(std::int64_t t64) {
         break;
       }
       split_exact(
-          cur, s, c, a.line, left, right, [&](std::int32_t edge, Point& p) { return snap(add_crossing(edge, a.line), p); },
-          w_.cuts_a, w_.cuts_b);
+          cur, s, c, a.line, left, right, [&](std::int32_t edge, Point& p) { return snap(add_crossing(edge, a.line), p); });
       if (make_convex(right)) residuals.push_back(std::move(right));
       cur.swap(left);
       overlap = make_convex(cur);
