@@ -16,13 +16,12 @@ Usage:
 from __future__ import annotations
 
 import argparse
-import time
 from pathlib import Path
 
-import numpy as np
 import torch
-from skimage.io import imsave
 from tqdm import tqdm
+
+from figures import _BLUE, _RED, diverging, image_and_derivative, to_srgb8  # noqa: F401  (shared by the examples)
 
 import torchvec  # noqa: F401  (loads the C++ engine)
 from torchvec.camera import Camera
@@ -31,24 +30,6 @@ from torchvec.render import render
 from torchvec.scene import Diffuse, Scene
 
 HERE = Path(__file__).resolve().parent
-
-# Endpoints of the diverging map (the blue and red of Moreland's "cool to warm").
-_BLUE = np.array([0.230, 0.299, 0.754])
-_RED = np.array([0.706, 0.016, 0.150])
-
-
-def diverging(values: np.ndarray, vmax: float) -> np.ndarray:
-    """Map ``values [H, W]`` in ``[-vmax, vmax]`` to RGB ``[H, W, 3]`` in [0, 1]: blue-white-red."""
-    x = np.clip(values / vmax, -1.0, 1.0)[..., None] if vmax > 0 else np.zeros(values.shape + (1,))
-    white = np.ones(3)
-    return np.where(x < 0, white + (-x) * (_BLUE - white), white + x * (_RED - white))
-
-
-def to_srgb8(linear: np.ndarray) -> np.ndarray:
-    """Linear RGB in [0, 1] to 8-bit sRGB (the transfer function Mitsuba uses for PNG)."""
-    c = np.clip(linear, 0.0, 1.0)
-    s = np.where(c <= 0.0031308, 12.92 * c, 1.055 * np.power(c, 1 / 2.4) - 0.055)
-    return np.round(s * 255).astype(np.uint8)
 
 
 def build_scene(args) -> tuple[Scene, torch.Tensor]:
@@ -96,25 +77,7 @@ def main(argv=None) -> None:
         return render(scene, tile=args.tile)
 
     with tqdm(total=3, desc="primary visibility", unit="step") as bar:
-        t0 = time.perf_counter()
-        with torch.no_grad():
-            image = image_at(torch.zeros((), dtype=torch.float64))
-        t_fwd = time.perf_counter() - t0
-        bar.set_postfix_str("image done")
-        bar.update()
-
-        t0 = time.perf_counter()
-        s0 = torch.zeros((), dtype=torch.float64)
-        _, d_image = torch.autograd.functional.jvp(image_at, (s0,), (torch.ones((), dtype=torch.float64),))
-        t_jvp = time.perf_counter() - t0
-        bar.set_postfix_str("derivative done")
-        bar.update()
-
-        d = d_image.sum(-1).numpy()
-        vmax = float(np.percentile(np.abs(d), args.percentile)) or float(np.abs(d).max())
-        imsave(out / "image.png", to_srgb8(image.numpy()), check_contrast=False)
-        imsave(out / "derivative.png", to_srgb8(diverging(d, vmax)), check_contrast=False)
-        bar.update()
+        t_fwd, t_jvp, vmax = image_and_derivative(image_at, out, args.percentile, bar)
 
     print(f"{mesh.name}: {mesh.num_faces} faces, {args.width}x{args.height} pixels")
     print(f"image {t_fwd:.2f} s, derivative (jvp) {t_jvp:.2f} s; derivative range +-{vmax:.4g} (sum of RGB per unit distance)")

@@ -15,29 +15,16 @@ Usage:
 from __future__ import annotations
 
 import argparse
-import time
 from pathlib import Path
 
-import numpy as np
 import torch
-from skimage.io import imsave
 from tqdm import tqdm
 
 import torchvec
-from primary_visibility import diverging, to_srgb8  # same colour conventions as the primary example
+from figures import image_and_derivative, square_light  # shared by the example scripts
 
 D = torch.float64
 SPOT = Path(torchvec.__file__).resolve().parent / "data" / "meshes" / "spot.obj"
-
-
-def square_light(centre, half: float, radiance, name: str) -> torchvec.AreaLight:
-    """A horizontal square emitting downward (counter-clockwise seen from below)."""
-    cx, cy, cz = centre
-    v = torch.tensor(
-        [[cx - half, cy, cz - half], [cx + half, cy, cz - half], [cx + half, cy, cz + half], [cx - half, cy, cz + half]],
-        dtype=D,
-    )
-    return torchvec.AreaLight(v, torch.tensor([[0, 1, 2], [0, 2, 3]]), radiance=torch.tensor(radiance, dtype=D), name=name)
 
 
 def build_scene(args) -> torchvec.Scene:
@@ -91,26 +78,8 @@ def main(argv=None) -> None:
         material.alpha = alpha
         return torchvec.render(scene, mode="direct", tile=args.tile)
 
-    alpha0 = torch.tensor(args.alpha, dtype=D)
     with tqdm(total=3, desc="roughness gradient", unit="step") as bar:
-        t0 = time.perf_counter()
-        with torch.no_grad():
-            image = image_at(alpha0)
-        t_fwd = time.perf_counter() - t0
-        bar.set_postfix_str("image done")
-        bar.update()
-
-        t0 = time.perf_counter()
-        _, d_image = torch.autograd.functional.jvp(image_at, (alpha0,), (torch.ones((), dtype=D),))
-        t_jvp = time.perf_counter() - t0
-        bar.set_postfix_str("derivative done")
-        bar.update()
-
-        d = d_image.sum(-1).numpy()
-        vmax = float(np.percentile(np.abs(d), args.percentile)) or float(np.abs(d).max())
-        imsave(out / "image.png", to_srgb8(image.numpy()), check_contrast=False)
-        imsave(out / "derivative.png", to_srgb8(diverging(d, vmax)), check_contrast=False)
-        bar.update()
+        t_fwd, t_jvp, vmax = image_and_derivative(image_at, out, args.percentile, bar, at=args.alpha)
 
     print(f"cow: {scene.meshes[0].num_faces} faces, alpha {args.alpha}, {args.width}x{args.height} pixels")
     print(f"image {t_fwd:.2f} s, derivative (jvp) {t_jvp:.2f} s; range +-{vmax:.4g} (sum of RGB per unit of alpha)")

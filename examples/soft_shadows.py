@@ -18,17 +18,15 @@ Usage:
 from __future__ import annotations
 
 import argparse
-import time
 from pathlib import Path
 
 import numpy as np
 import torch
 import trimesh
-from skimage.io import imsave
 from tqdm import tqdm
 
 import torchvec
-from primary_visibility import diverging, to_srgb8  # same colour conventions as the primary example
+from figures import image_and_derivative, square_light  # shared by the example scripts
 
 D = torch.float64
 
@@ -47,16 +45,6 @@ def mesh_from_trimesh(tm: trimesh.Trimesh, albedo, name: str) -> torchvec.Mesh:
         torchvec.Diffuse(torch.tensor(albedo, dtype=D)),
         name=name,
     )
-
-
-def square_light(centre, half: float, radiance, name: str) -> torchvec.AreaLight:
-    """A horizontal square emitting downward: wound counter-clockwise seen from below."""
-    cx, cy, cz = centre
-    v = torch.tensor(
-        [[cx - half, cy, cz - half], [cx + half, cy, cz - half], [cx + half, cy, cz + half], [cx - half, cy, cz + half]],
-        dtype=D,
-    )
-    return torchvec.AreaLight(v, torch.tensor([[0, 1, 2], [0, 2, 3]]), radiance=torch.tensor(radiance, dtype=D), name=name)
 
 
 def build_scene(args) -> torchvec.Scene:
@@ -118,24 +106,7 @@ def main(argv=None) -> None:
         return torchvec.render(scene, mode="direct", tile=args.tile)
 
     with tqdm(total=3, desc="soft shadows", unit="step") as bar:
-        t0 = time.perf_counter()
-        with torch.no_grad():
-            image = image_at(torch.zeros((), dtype=D))
-        t_fwd = time.perf_counter() - t0
-        bar.set_postfix_str("image done")
-        bar.update()
-
-        t0 = time.perf_counter()
-        _, d_image = torch.autograd.functional.jvp(image_at, (torch.zeros((), dtype=D),), (torch.ones((), dtype=D),))
-        t_jvp = time.perf_counter() - t0
-        bar.set_postfix_str("derivative done")
-        bar.update()
-
-        d = d_image.sum(-1).numpy()
-        vmax = float(np.percentile(np.abs(d), args.percentile)) or float(np.abs(d).max())
-        imsave(out / "image.png", to_srgb8(image.numpy()), check_contrast=False)
-        imsave(out / "derivative.png", to_srgb8(diverging(d, vmax)), check_contrast=False)
-        bar.update()
+        t_fwd, t_jvp, vmax = image_and_derivative(image_at, out, args.percentile, bar)
 
     faces = sum(m.num_faces for m in scene.meshes)
     print(f"{faces} triangles, {len(scene.lights)} area lights, {args.width}x{args.height} pixels")

@@ -407,13 +407,14 @@ def test_rebuild_guard_uses_engine_vertex_for_broken_provenance():
         assert torch.isfinite(grad).all()
 
 
-def test_example_writes_image_and_derivative(tmp_path):
+def test_example_writes_image_and_derivative(tmp_path, monkeypatch):
     import importlib.util
     from pathlib import Path
 
     from skimage.io import imread
 
     path = Path(__file__).resolve().parents[1] / "examples" / "primary_visibility.py"
+    monkeypatch.syspath_prepend(str(path.parent))  # as `python examples/...` would: finds figures.py
     spec = importlib.util.spec_from_file_location("primary_visibility", path)
     example = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(example)
