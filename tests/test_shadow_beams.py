@@ -592,3 +592,107 @@ def test_spot_cow_penumbrae_against_raycast():
         ref = raycast_form_factor(tris.numpy(), [f - 2, f - 1], pts[k].numpy(), np.array([0.0, 1.0, 0.0]),
                                   skip={f - 4, f - 3}, n=120)
         assert abs(float(e[k]) - ref) < 5e-6, (k, float(e[k]), ref)
+
+
+def _per_point(lp: LightPolygons, normals, num_points):
+    e = irradiance(lp, normals)
+    counts = torch.bincount(lp.point, minlength=num_points)
+    return e, counts
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_subtraction_matches_the_full_engine(seed):
+    # Planar light, occluders wholly in front of it: subtraction (the default) and the full
+    # depth-resolving engine must give the same visible light. Occluders are random
+    # triangles (some overlapping, some touching the light plane from below, some behind
+    # it), and boxes, so shared mesh edges are cut along both ways.
+    rng = np.random.default_rng(300 + seed)
+    light = quad(-1, 1, -1, 1, 2.0)
+    occ = rng.uniform(-1.2, 1.2, (12, 3, 3)) * [1.0, 1.0, 0.0] + rng.uniform(0.3, 1.9, (12, 1, 1)) * [0, 0, 1.0]
+    occ[:, :, 2] += rng.uniform(-0.1, 0.1, (12, 3))
+    occ[0, :, 2] = [2.0, 1.5, 1.2]  # touches the light's plane at a vertex, from the point's side
+    occ[1, :, 2] = [2.3, 2.6, 2.2]  # behind the light: hides nothing
+    parts = [light, torch.tensor(occ, dtype=F64), box(-0.4, 0.1, -0.3, 0.3, 0.8, 1.1)]
+    tris = torch.cat(parts)
+    emitter = torch.tensor([0, 0] + [-1] * (tris.shape[0] - 2))
+    n = 24
+    pts = torch.tensor(np.c_[rng.uniform(-1.5, 1.5, (n, 2)), np.zeros(n)], dtype=F64)
+    nrm = torch.tensor([UP], dtype=F64).expand(n, 3).contiguous()
+    own = torch.full((n,), -1)
+    fast = visible_light_polygons(tris, emitter, pts, nrm, own)
+    full = visible_light_polygons(tris, emitter, pts, nrm, own, subtract=False)
+    e_fast, _ = _per_point(fast, nrm, n)
+    e_full, _ = _per_point(full, nrm, n)
+    assert float(e_full.max()) > 0.0 and float((e_full == 0).sum()) < n  # something is lit
+    assert torch.allclose(e_fast, e_full, rtol=0, atol=1e-12), (e_fast - e_full).abs().max()
+
+
+def test_subtraction_on_the_spot_cow_matches_the_full_engine():
+    # Ground points under and around the cow (umbra, penumbra and lit), and points on the
+    # cow itself: the two paths agree to rounding on a real closed mesh.
+    import os
+
+    from torchvec.mesh_io import load_mesh
+
+    path = os.path.join(os.path.dirname(__file__), os.pardir, "torchvec", "data", "meshes", "spot.obj")
+    cow = load_mesh(path, dtype=F64).triangles().to(F64)
+    lo, hi = cow.reshape(-1, 3).min(0).values, cow.reshape(-1, 3).max(0).values
+    ext, g = float((hi - lo).max()), float(lo[1])
+    cx, cz = float(lo[0] + hi[0]) / 2, float(lo[2] + hi[2]) / 2
+    y = float(hi[1]) + 0.8 * ext
+    a, b, c, d = [cx - 0.3 * ext, y, cz - 0.2 * ext], [cx + 0.1 * ext, y, cz - 0.2 * ext], \
+        [cx + 0.1 * ext, y, cz + 0.2 * ext], [cx - 0.3 * ext, y, cz + 0.2 * ext]
+    light = torch.tensor([[a, b, c], [a, c, d]], dtype=F64)  # faces down
+    tris = torch.cat([cow, light])
+    emitter = torch.full((tris.shape[0],), -1)
+    emitter[-2:] = 0
+    rng = np.random.default_rng(11)
+    m = 60
+    u = rng.uniform(-0.5, 0.5, (m, 2))
+    ground = np.c_[cx + u[:, 0] * ext, np.full(m, g - 1e-3 * ext), cz + u[:, 1] * ext]
+    cn = cow.numpy()
+    face = rng.choice(cow.shape[0], size=m)
+    on_cow = cn[face].mean(axis=1)
+    nc = np.cross(cn[face, 1] - cn[face, 0], cn[face, 2] - cn[face, 0])
+    nc /= np.linalg.norm(nc, axis=1, keepdims=True)
+    pts = torch.tensor(np.r_[ground, on_cow], dtype=F64)
+    nrm = torch.tensor(np.r_[np.tile([[0.0, 1.0, 0.0]], (m, 1)), nc], dtype=F64)
+    own = torch.tensor(np.r_[np.full(m, -1), face], dtype=torch.int64)
+    bvh = SceneBVH(tris)
+    fast = visible_light_polygons(tris, emitter, pts, nrm, own, bvh=bvh)
+    full = visible_light_polygons(tris, emitter, pts, nrm, own, bvh=bvh, subtract=False)
+    # And with the cow known to be closed (its far layer left out where that is exact).
+    from torchvec.closed_meshes import closed_surface_ids
+
+    closed = closed_surface_ids(tris, torch.tensor([0, cow.shape[0], tris.shape[0]]))
+    assert int(closed[0]) == 1
+    culled = visible_light_polygons(tris, emitter, pts, nrm, own, bvh=bvh, closed=closed)
+    e_fast, _ = _per_point(fast, nrm, 2 * m)
+    e_full, _ = _per_point(full, nrm, 2 * m)
+    e_culled, _ = _per_point(culled, nrm, 2 * m)
+    lit = e_full[:m]
+    assert (lit == 0).any() and (lit > 0.98 * lit.max()).any() and ((lit > 0) & (lit < 0.9 * lit.max())).any()
+    assert torch.allclose(e_fast, e_full, rtol=0, atol=1e-11), (e_fast - e_full).abs().max()
+    assert torch.allclose(e_culled, e_full, rtol=0, atol=1e-11), (e_culled - e_full).abs().max()
+
+
+def test_subtraction_falls_back_where_depths_matter():
+    # A light that is not planar (two faces folded along a crease) and an occluder crossing
+    # a planar light's plane: the default gives what the full engine gives, and both agree
+    # with the ray-cast oracle.
+    folded = torch.tensor([[[-1.0, -1.0, 2.0], [1.0, 1.0, 2.0], [1.0, -1.0, 2.4]],
+                           [[-1.0, -1.0, 2.0], [-1.0, 1.0, 2.4], [1.0, 1.0, 2.0]]], dtype=F64)
+    crossing = torch.tensor([[[-0.5, -0.4, 1.5], [0.6, -0.2, 2.5], [0.0, 0.5, 1.8]]], dtype=F64)
+    occluder = torch.tensor([[[-0.3, -0.3, 1.0], [0.4, -0.2, 1.0], [0.0, 0.4, 1.0]]], dtype=F64)
+    for light in (folded, quad(-1, 1, -1, 1, 2.0)):
+        tris = torch.cat([light, crossing, occluder])
+        emitter = torch.tensor([0, 0, -1, -1])
+        pts = torch.tensor([[0.1, 0.05, 0.0], [-0.4, 0.3, 0.0]], dtype=F64)
+        nrm = torch.tensor([UP], dtype=F64).expand(2, 3).contiguous()
+        own = torch.full((2,), -1)
+        e_fast, _ = _per_point(visible_light_polygons(tris, emitter, pts, nrm, own), nrm, 2)
+        e_full, _ = _per_point(visible_light_polygons(tris, emitter, pts, nrm, own, subtract=False), nrm, 2)
+        assert torch.allclose(e_fast, e_full, rtol=0, atol=1e-13)
+        for k in range(2):
+            ref = raycast_form_factor(tris.numpy(), [0, 1], pts[k].numpy(), np.array(UP), n=300)
+            assert abs(float(e_fast[k]) - ref) < 3e-4, (k, float(e_fast[k]), ref)

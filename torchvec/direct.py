@@ -42,6 +42,7 @@ from dataclasses import dataclass
 
 import torch
 
+from .closed_meshes import closed_surface_ids
 from .pixel_beams import pixel_polygons
 from .pixel_groups import (
     MAX_GROUPS,
@@ -76,6 +77,8 @@ class SurfaceTable:
         alpha: float64 ``[F]`` GGX alpha (1 where not GGX; unused there).
         specular: float64 ``[F, 3]`` GGX specular reflectance (0 where not GGX).
         radiance: float64 ``[F, 3]`` emitted radiance from the front side (0 where not emitting).
+        closed: int64 ``[F]`` closed-surface ids (:func:`torchvec.closed_meshes.closed_surface_ids`),
+            which let shadow beams leave out the front half of closed occluders.
     """
 
     triangles: torch.Tensor
@@ -87,6 +90,7 @@ class SurfaceTable:
     alpha: torch.Tensor
     specular: torch.Tensor
     radiance: torch.Tensor
+    closed: torch.Tensor
 
     @property
     def num_faces(self) -> int:
@@ -150,6 +154,7 @@ def surface_table(scene) -> SurfaceTable:
     return SurfaceTable(
         geo.triangles, geo.object_index, geo.emitter, torch.cat(kind), torch.cat(two_sided),
         torch.cat(albedo), torch.cat(alpha), torch.cat(specular), torch.cat(radiance),
+        closed_surface_ids(geo.triangles, geo.face_offsets),
     )
 
 
@@ -157,7 +162,7 @@ def _light_polygons(table: SurfaceTable, points, normals, own_face):
     # Imported here: the shadow-beam op is a separate part of the library (issue 4 part B).
     from .shadow_beams import visible_light_polygons
 
-    return visible_light_polygons(table.triangles, table.emitter, points, normals, own_face)
+    return visible_light_polygons(table.triangles, table.emitter, points, normals, own_face, closed=table.closed)
 
 
 def shade_members(

@@ -197,7 +197,7 @@ def _shift_pieces(prov: torch.Tensor, pieces_before: int) -> torch.Tensor:
     return prov
 
 
-def _run_engine(tri_d, emitter, pts_d, nrm_d, own_face, bvh):
+def _run_engine(tri_d, emitter, pts_d, nrm_d, own_face, bvh, subtract=True, closed=None):
     """The C++ stages over chunks of points; returns the concatenated tables."""
     out = {k: [] for k in ("point", "light", "frame", "window", "hull", "hull_size", "near", "dirs", "offsets", "pbeam", "face", "prov",
                            "pieces", "piece_beam")}
@@ -209,9 +209,13 @@ def _run_engine(tri_d, emitter, pts_d, nrm_d, own_face, bvh):
             tri_d, emitter, p, n, o, MAX_LIGHT_HALF_ANGLE)
         if point.shape[0] == 0:
             continue
-        hits = bvh.query_batch(p[point], corners, near, far, axes=frame[:, 2].contiguous())
+        # With closed meshes, no near plane in the query: the C++ stage must see the faces
+        # of a closed mesh that come nearer to the point than the beam's near plane.
+        query_near = near if closed is None else torch.zeros_like(near)
+        hits = bvh.query_batch(p[point], corners, query_near, far, axes=frame[:, 2].contiguous())
         dirs, offsets, pbeam, face, prov, pieces, piece_beam = torch.ops.torchvec.shadow_beam_polygons(
-            tri_d, emitter, p, n, o, point, light, frame, window, hull, hull_size, near, hits.offsets, hits.indices)
+            tri_d, emitter, p, n, o, point, light, frame, window, hull, hull_size, near, hits.offsets, hits.indices,
+            subtract, closed)
         out["point"].append(point + s0)
         out["light"].append(light)
         out["frame"].append(frame)
@@ -389,7 +393,7 @@ def _shadow_beam_setup_fake(triangles, emitter, points, normals, own_face, max_h
 
 @torch.library.register_fake("torchvec::shadow_beam_polygons")
 def _shadow_beam_polygons_fake(triangles, emitter, points, normals, own_face, beam_point, beam_light, frame, window,
-                               hull, hull_size, near, hit_offsets, hit_indices):
+                               hull, hull_size, near, hit_offsets, hit_indices, subtract=True, closed=None):
     ctx = torch.library.get_ctx()
     v, p, q = ctx.new_dynamic_size(), ctx.new_dynamic_size(), ctx.new_dynamic_size()
     f, i = dict(dtype=torch.float64), dict(dtype=torch.int64)
@@ -398,7 +402,8 @@ def _shadow_beam_polygons_fake(triangles, emitter, points, normals, own_face, be
             points.new_empty((q,), **i))
 
 
-def visible_light_polygons(triangles, emitter, points, normals, own_face, bvh=None) -> LightPolygons:
+def visible_light_polygons(triangles, emitter, points, normals, own_face, bvh=None, *, closed=None,
+                           subtract: bool = True) -> LightPolygons:
     """Visible parts of the area lights' front faces from each shading point (paper §5.2).
 
     Args:
@@ -410,6 +415,18 @@ def visible_light_polygons(triangles, emitter, points, normals, own_face, bvh=No
         own_face: int64 ``[S]``, the face each point lies on (left out of its beams), or -1.
         bvh: optional ``torchvec.SceneBVH`` built over ``triangles`` (detached); built here
             when None. Reuse one (``refit`` when vertices move) to save the build.
+        closed: optional int64 ``[F]`` from :func:`torchvec.closed_meshes.closed_surface_ids`:
+            ``+m`` / ``-m`` for the faces of closed surface ``m >= 1`` with outward / inward
+            normals, 0 for others. A ray that meets a closed surface leaves it through a face
+            seen from behind, so where such a mesh lies wholly between the point and a planar
+            light, its faces seen from the front are left out: the same shadow from half the
+            occluders. None treats every face as open.
+        subtract: where a beam's light is planar and every occluder lies wholly in front
+            of its plane (the usual case), cut the occluders' outlines out of the light
+            with no depth tests (faster, and an occluded light ends the beam early);
+            ``False`` resolves every depth with the full engine. Both give the same
+            polygons except where a face lies in the light's plane: subtraction lets the
+            light shine through it (a light set flush into a ceiling), depths pick one.
 
     Returns:
         :class:`LightPolygons` (float64). Only front faces of emitters (as seen from the point)
@@ -434,7 +451,10 @@ def visible_light_polygons(triangles, emitter, points, normals, own_face, bvh=No
     tri_d = tri.detach().contiguous()
     if bvh is None:
         bvh = SceneBVH(tri_d)
-    t = _run_engine(tri_d, emitter, pts.detach().contiguous(), nrm.detach().contiguous(), own_face, bvh)
+    if closed is not None:
+        closed = _index_tensor(closed, "closed", tri.shape[0])
+    t = _run_engine(tri_d, emitter, pts.detach().contiguous(), nrm.detach().contiguous(), own_face, bvh, bool(subtract),
+                    closed)
     if t is None or t["pbeam"].shape[0] == 0:
         return _empty()
     dirs = _directions(tri, pts, t)

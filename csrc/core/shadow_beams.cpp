@@ -325,6 +325,219 @@ bool separated(const double (*xyz)[3], const double* win, int k) {
   return false;
 }
 
+// Roles of a beam's pieces when its light is planar (planar_light_roles).
+constexpr signed char kRoleLight = 1, kRoleOccluder = 0, kRoleBehind = -1;
+// A vertex within this fraction of the light's distance from its plane lies on it.
+constexpr double kOnLightPlaneRelative = 1e-9;
+
+// When the light's front faces in the beam (labels > 0) lie in one plane and every other
+// piece lies wholly on the point's side of it (then it hides the light wherever it
+// covers it: kRoleOccluder) or wholly on or behind it (it hides nothing: kRoleBehind),
+// fills `role` and returns true. Returns false when the light is not planar or a piece
+// crosses its plane: then depths decide, and the caller runs the full engine. A piece
+// lying in the light's plane (a light set flush into a ceiling) does not hide it.
+bool planar_light_roles(const std::vector<std::int64_t>& labels, const std::vector<double>& rel,
+                        std::vector<signed char>& role) {
+  const std::size_t n = labels.size();
+  std::size_t first = n;
+  double scale = 0.0;
+  for (std::size_t i = 0; i < n; ++i) {
+    if (labels[i] == 0) continue;
+    if (first == n) first = i;
+    for (int j = 0; j < 3; ++j) scale = std::max(scale, norm3(&rel[9 * i + 3 * j]));
+  }
+  if (first == n) return false;
+  const double* q = &rel[9 * first];
+  double e1[3], e2[3], normal[3];
+  sub3(q + 3, q, e1);
+  sub3(q + 6, q, e2);
+  cross3(e1, e2, normal);
+  const double len = norm3(normal);
+  if (!(len > 0.0)) return false;
+  for (double& x : normal) x /= len;
+  // side(x) > 0 on the point's side (the point is the origin).
+  const double offset = dot3(normal, q);
+  const double sign = offset < 0.0 ? 1.0 : -1.0;
+  auto side = [&](const double* x) { return sign * (dot3(normal, x) - offset); };
+  const double tol = kOnLightPlaneRelative * scale;
+  if (!(sign * -offset > tol)) return false;
+  role.assign(n, kRoleBehind);
+  for (std::size_t i = 0; i < n; ++i) {
+    double lo = std::numeric_limits<double>::infinity(), hi = -lo;
+    for (int j = 0; j < 3; ++j) {
+      const double h = side(&rel[9 * i + 3 * j]);
+      lo = std::min(lo, h), hi = std::max(hi, h);
+    }
+    if (labels[i] != 0) {
+      if (!(lo >= -tol && hi <= tol)) return false;  // the light bends
+      role[i] = kRoleLight;
+    } else if (lo >= -tol && hi > tol) {
+      role[i] = kRoleOccluder;
+    } else if (!(hi <= tol)) {
+      return false;  // crosses the light's plane
+    }
+  }
+  return true;
+}
+
+// A light's plane when all its faces lie in one (within kOnLightPlaneRelative of its
+// size and distance from the origin), and on which side of it each closed mesh lies
+// wholly: the condition for leaving that mesh's entering faces out of the light's beams.
+struct LightPlanes {
+  std::vector<char> planar;           // [L]
+  std::vector<double> plane;          // [L][4]: unit normal n and offset c, n.x = c on the plane
+  std::vector<signed char> mesh_side; // [M + 1][L]: +1 / -1 when mesh m lies wholly on that side, else 0
+  std::int64_t lights = 0;
+  int side_of(std::int64_t mesh, std::int64_t light) const { return mesh_side[std::size_t(mesh * lights + light)]; }
+};
+
+LightPlanes light_planes(const ShadowInputs& in, const std::vector<std::vector<std::int64_t>>& by_light) {
+  LightPlanes lp;
+  lp.lights = std::int64_t(by_light.size());
+  lp.planar.assign(by_light.size(), 0);
+  lp.plane.assign(4 * by_light.size(), 0.0);
+  std::vector<double> tol(by_light.size(), 0.0);
+  for (std::size_t l = 0; l < by_light.size(); ++l) {
+    double normal[3] = {0.0, 0.0, 0.0}, best = 0.0, scale = 0.0;
+    for (const std::int64_t f : by_light[l]) {
+      const double* v = in.triangles + 9 * f;
+      double e1[3], e2[3], nf[3];
+      sub3(v + 3, v, e1);
+      sub3(v + 6, v, e2);
+      cross3(e1, e2, nf);
+      const double len = norm3(nf);
+      if (len > best) best = len, normal[0] = nf[0] / len, normal[1] = nf[1] / len, normal[2] = nf[2] / len;
+      for (int k = 0; k < 9; ++k) scale = std::max(scale, std::fabs(v[k]));
+    }
+    if (!(best > 0.0)) continue;
+    const double* v0 = in.triangles + 9 * by_light[l][0];
+    const double offset = dot3(normal, v0);
+    tol[l] = kOnLightPlaneRelative * scale;
+    bool planar = true;
+    for (const std::int64_t f : by_light[l])
+      for (int j = 0; j < 3 && planar; ++j) planar = std::fabs(dot3(normal, in.triangles + 9 * f + 3 * j) - offset) <= tol[l];
+    if (!planar) continue;
+    lp.planar[l] = 1;
+    std::copy(normal, normal + 3, &lp.plane[4 * l]);
+    lp.plane[4 * l + 3] = offset;
+  }
+  std::int64_t meshes = 0;
+  if (in.closed)
+    for (std::int64_t f = 0; f < in.num_faces; ++f) meshes = std::max<std::int64_t>(meshes, std::llabs(in.closed[f]));
+  // lo/hi signed distance of each mesh's vertices to each planar light's plane.
+  const std::size_t cells = std::size_t((meshes + 1) * lp.lights);
+  std::vector<double> lo(cells, std::numeric_limits<double>::infinity()), hi(cells, -std::numeric_limits<double>::infinity());
+  if (meshes > 0) {
+    for (std::int64_t f = 0; f < in.num_faces; ++f) {
+      const std::int64_t m = std::llabs(in.closed[f]);
+      if (m == 0) continue;
+      for (std::int64_t l = 0; l < lp.lights; ++l) {
+        if (!lp.planar[l]) continue;
+        const std::size_t c = std::size_t(m * lp.lights + l);
+        for (int j = 0; j < 3; ++j) {
+          const double h = dot3(&lp.plane[4 * l], in.triangles + 9 * f + 3 * j) - lp.plane[4 * l + 3];
+          lo[c] = std::min(lo[c], h), hi[c] = std::max(hi[c], h);
+        }
+      }
+    }
+  }
+  lp.mesh_side.assign(cells, 0);
+  for (std::size_t c = 0; c < cells; ++c) {
+    const double t = tol[c % std::size_t(lp.lights)];
+    lp.mesh_side[c] = lo[c] > t ? 1 : (hi[c] < -t ? -1 : 0);
+  }
+  return lp;
+}
+
+// Per closed mesh in a beam: whether the point is certainly outside it.
+struct ClosedWinding {
+  std::int64_t mesh;
+  int winding;     // exits minus entries of the beam's axis ray so far
+  bool ambiguous;  // the ray passes too near an edge, or the point too near a face, to count
+  bool outside;
+};
+
+// Winding number of the beam's axis ray p + t a (t > 0) about each closed mesh that lies
+// wholly on the point's side of the light's plane: then the mesh's crossings with the ray
+// all lie within the beam's frustum, so the candidate faces are all it can cross. Zero,
+// with no near-miss, means the point is outside every component of the mesh (a signed
+// count, not a parity, so a point inside two overlapping components is inside).
+//
+// Two more conditions, for the rays of the beam that are not its axis. The beam ignores
+// what lies nearer than its near plane, so a ray entering the mesh there would be seen
+// only by its exit: a mesh with a candidate face reaching within twice the near distance
+// (the caller's frustum query has no near plane, so faces wholly inside it are candidates
+// too) keeps all its faces. And a ray leaving the point's own face downwards enters the
+// mesh there at once: the own face's mesh keeps all its faces unless the whole window
+// lies above the own face's plane (`window_dirs`: the beam's 4 corner directions).
+void closed_windings(const ShadowInputs& in, const LightPlanes& planes, std::int64_t l, int point_side, const double* p,
+                     const double* a, double near, const double* window_dirs, const std::int64_t* hits,
+                     std::int64_t num_hits, std::int64_t own, std::vector<ClosedWinding>& out) {
+  constexpr double kNearMiss = 1e-9;
+  auto entry = [&](std::int64_t m) -> ClosedWinding& {
+    for (ClosedWinding& x : out)
+      if (x.mesh == m) return x;
+    out.push_back(ClosedWinding{m, 0, false, false});
+    return out.back();
+  };
+  if (own >= 0 && in.closed[own] != 0) {
+    const double* v = in.triangles + 9 * own;
+    double e1[3], e2[3], n[3];
+    sub3(v + 3, v, e1);
+    sub3(v + 6, v, e2);
+    cross3(e1, e2, n);
+    ClosedWinding& w = entry(std::llabs(in.closed[own]));
+    for (int k = 0; k < 4; ++k) w.ambiguous |= !(dot3(n, window_dirs + 3 * k) * (in.closed[own] > 0 ? 1.0 : -1.0) > 0.0);
+  }
+  for (std::int64_t h = 0; h < num_hits; ++h) {
+    const std::int64_t f = hits[h];
+    if (f == own || in.closed[f] == 0 || in.emitter[f] >= 0) continue;
+    const std::int64_t m = std::llabs(in.closed[f]);
+    if (planes.side_of(m, l) != point_side) continue;
+    ClosedWinding* w = &entry(m);
+    if (w->ambiguous) continue;
+    const double* v = in.triangles + 9 * f;
+    double e1[3], e2[3], q[3], s[3], r[3];
+    for (int j = 0; j < 3; ++j) {
+      sub3(v + 3 * j, p, s);
+      w->ambiguous |= dot3(a, s) < 2.0 * near;
+    }
+    if (w->ambiguous) continue;
+    // Moller-Trumbore, with near misses of an edge, of the plane or of the origin flagged.
+    sub3(v + 3, v, e1);
+    sub3(v + 6, v, e2);
+    cross3(a, e2, q);
+    const double det = dot3(e1, q);
+    const double size = norm3(e1) * norm3(e2);
+    sub3(p, v, s);
+    if (std::fabs(det) <= kNearMiss * size) {
+      // The ray runs along the face's plane: it crosses nothing unless it lies in it.
+      double n[3];
+      cross3(e1, e2, n);
+      if (std::fabs(dot3(n, s)) <= kNearMiss * size * (norm3(s) + std::sqrt(size))) w->ambiguous = true;
+      continue;
+    }
+    const double inv = 1.0 / det;
+    const double bu = dot3(s, q) * inv;
+    cross3(s, e1, r);
+    const double bv = dot3(a, r) * inv;
+    const double t = dot3(e2, r) * inv;
+    const double bw = 1.0 - bu - bv;
+    const double lo = std::min({bu, bv, bw});
+    if (lo < -kNearMiss) continue;  // misses the face
+    const double reach = norm3(s) + std::sqrt(size);
+    if (lo <= kNearMiss || std::fabs(t) <= kNearMiss * reach) {
+      w->ambiguous = true;  // through an edge or corner, or from the face itself
+      continue;
+    }
+    if (t < 0.0) continue;  // behind the point
+    // det > 0: the ray goes against the face's normal (enters, for outward normals).
+    const int exits = det > 0.0 ? -1 : 1;
+    w->winding += in.closed[f] > 0 ? exits : -exits;
+  }
+  for (ClosedWinding& w : out) w.outside = !w.ambiguous && w.winding == 0;
+}
+
 // What one beam hands to the concatenation (piece ids local to the beam).
 struct BeamResult {
   std::vector<double> directions;
@@ -338,13 +551,14 @@ struct Piece {
 
 // One beam: candidates -> pieces -> engine -> light polygons.
 void run_beam(const ShadowInputs& in, const ShadowBeams& beams, std::int64_t bi, const std::int64_t* hits,
-              std::int64_t num_hits, Vectorizer& engine, BeamResult& res) {
+              std::int64_t num_hits, bool subtract, const LightPlanes& planes, Vectorizer& engine, BeamResult& res) {
   thread_local std::vector<double> tri;
   thread_local std::vector<std::int64_t> labels;
   thread_local std::vector<Piece> pieces;
   thread_local std::vector<std::int32_t> out_id;
   thread_local std::vector<std::int64_t> order;
-  tri.clear(), labels.clear(), pieces.clear();
+  thread_local std::vector<double> rel;  // [n][3][3] piece vertices relative to the point
+  tri.clear(), labels.clear(), pieces.clear(), rel.clear();
   const std::int64_t s = beams.point[bi], l = beams.light[bi];
   const double* p = in.points + 3 * s;
   const double* u = &beams.frame[9 * bi];
@@ -372,16 +586,42 @@ void run_beam(const ShadowInputs& in, const ShadowBeams& beams, std::int64_t bi,
     if (!(area2 > kDegenerateRelArea * size2)) return;
     if (separated(xyz, win, k)) return;  // misses the light's outline: the engine would drop it
     for (int j = 0; j < 3; ++j) tri.insert(tri.end(), xyz[j], xyz[j] + 3);
+    for (int j = 0; j < 3; ++j) rel.insert(rel.end(), d[j], d[j] + 3);
     labels.push_back(label);
     pieces.push_back(pc);
   };
 
+  // Closed meshes wholly between the point and the light's plane, and the point outside
+  // them: then every ray that meets one enters it through a face seen from the front, and
+  // the faces seen from behind can be left out (they are the farther layer, where the
+  // beam is wider: more faces). Only where subtraction may run (planar light).
+  thread_local std::vector<ClosedWinding> windings;
+  windings.clear();
+  if (in.closed && planes.planar[std::size_t(l)]) {
+    const double h = dot3(&planes.plane[4 * l], p) - planes.plane[4 * l + 3];
+    const int point_side = h > 0.0 ? 1 : (h < 0.0 ? -1 : 0);
+    double window_dirs[12];
+    for (int k = 0; k < 4; ++k) {
+      const double X = cx + ((k == 1 || k == 2) ? hx : -hx), Y = cy + (k >= 2 ? hy : -hy);
+      for (int c = 0; c < 3; ++c) window_dirs[3 * k + c] = a[c] + X * u[c] + Y * v[c];
+    }
+    if (point_side != 0)
+      closed_windings(in, planes, l, point_side, p, a, near, window_dirs, hits, num_hits, own, windings);
+  }
+  auto cull = [&](std::int64_t f, int side) {
+    if (windings.empty() || in.closed[f] == 0 || in.emitter[f] >= 0) return false;
+    const std::int64_t m = std::llabs(in.closed[f]);
+    for (const ClosedWinding& w : windings)
+      if (w.mesh == m) return w.outside && (in.closed[f] > 0 ? side < 0 : side > 0);
+    return false;
+  };
   for (std::int64_t h = 0; h < num_hits; ++h) {
     const std::int64_t f = hits[h];
     if (f == own) continue;
     const double* vf = in.triangles + 9 * f;
     const int side = face_side(vf, p);
     if (side == 0) continue;
+    if (cull(f, side)) continue;  // the far layer of a closed mesh the point is outside of
     const std::int64_t label = (in.emitter[f] == l && side > 0) ? f + 1 : 0;
     double d[3][3], z[3];
     int inside = 0;
@@ -419,6 +659,17 @@ void run_beam(const ShadowInputs& in, const ShadowBeams& beams, std::int64_t bi,
   }
   const std::int64_t n = std::int64_t(labels.size());
   if (n == 0) return;
+  thread_local std::vector<signed char> role;
+  const bool subtracting = subtract && planar_light_roles(labels, rel, role);
+  if (!subtracting) {
+    // Depths decide, so every occluder gets its own label: a shared one would let the
+    // engine keep a farther occluder's depth where a nearer one covers it only in part
+    // (same-label pieces are not split), and the light, between the two, would show
+    // through there (vectorize's contract: share labels only among surfaces whose order
+    // among themselves cannot matter, which occluders on both sides of the light break).
+    for (std::int64_t i = 0; i < n; ++i)
+      if (labels[i] == 0) labels[i] = in.num_faces + 1 + i;
+  }
   VectorizeOptions opt;
   opt.split_penetrating = true;
   engine.reset(&beams.hull[2 * kMaxWindowHull * bi], int(beams.hull_size[bi]), tri.data(), labels.data(), n, opt);
@@ -431,17 +682,29 @@ void run_beam(const ShadowInputs& in, const ShadowBeams& beams, std::int64_t bi,
     const double dx = nearest(x), dy = nearest(y);
     return dx < dy || (dx == dy && x < y);
   });
-  // Once everything visible is nearer than the next triangle's nearest point, the rest
-  // are hidden: the engine would find no leaf for them (its query prunes subtrees whose
-  // farthest visible depth is in front), so stopping changes nothing. The margin is ten
-  // times the engine's depth tolerance (1e-9 of the beam's depth scale).
-  double zscale = 0.0;
-  for (std::size_t i = 2; i < tri.size(); i += 3) zscale = std::max(zscale, std::fabs(tri[i]));
-  const double margin = 1e-8 * zscale;
-  const Vbvh& tree = engine.tree();
-  for (const std::int64_t i : order) {
-    if (tree.zmax() < nearest(i) - margin) break;
-    engine.insert(i);
+  if (subtracting) {
+    // Every occluder lies wholly in front of the light's plane: the visible light is the
+    // light minus the occluders' outlines, whatever their depths.
+    for (std::int64_t i = 0; i < n; ++i)
+      if (role[i] == kRoleLight) engine.insert(i);
+    engine.drop_uncovered();
+    for (const std::int64_t i : order) {
+      if (engine.empty()) break;  // wholly occluded
+      if (role[i] == kRoleOccluder) engine.subtract(i);
+    }
+  } else {
+    // Once everything visible is nearer than the next triangle's nearest point, the rest
+    // are hidden: the engine would find no leaf for them (its query prunes subtrees whose
+    // farthest visible depth is in front), so stopping changes nothing. The margin is ten
+    // times the engine's depth tolerance (1e-9 of the beam's depth scale).
+    double zscale = 0.0;
+    for (std::size_t i = 2; i < tri.size(); i += 3) zscale = std::max(zscale, std::fabs(tri[i]));
+    const double margin = 1e-8 * zscale;
+    const Vbvh& tree = engine.tree();
+    for (const std::int64_t i : order) {
+      if (tree.zmax() < nearest(i) - margin) break;
+      engine.insert(i);
+    }
   }
 
   out_id.assign(std::size_t(n), -1);
@@ -461,7 +724,7 @@ void run_beam(const ShadowInputs& in, const ShadowBeams& beams, std::int64_t bi,
     if (lr.type == kWindowEdge) row[2] = -1;
   };
   for (const VisiblePolygon& poly : engine.tree().polygons()) {
-    if (poly.node < 0 || poly.owner < 0 || labels[poly.owner] == 0) continue;
+    if (poly.node < 0 || poly.owner < 0 || labels[poly.owner] == 0 || labels[poly.owner] > in.num_faces) continue;
     for (const Vertex& vx : poly.ring) {
       const double X = cx + to_double(vx.p.x) * hx, Y = cy + to_double(vx.p.y) * hy;
       for (int c = 0; c < 3; ++c) res.directions.push_back(a[c] + X * u[c] + Y * v[c]);
@@ -509,8 +772,9 @@ void setup_shadow_beams(const ShadowInputs& in, double max_half_angle, ShadowBea
 }
 
 void shadow_beam_polygons(const ShadowInputs& in, const ShadowBeams& beams, const std::int64_t* hit_offsets,
-                          const std::int64_t* hit_indices, ShadowPolygons& out) {
+                          const std::int64_t* hit_indices, bool subtract, ShadowPolygons& out) {
   const std::int64_t nb = beams.count();
+  const LightPlanes planes = light_planes(in, faces_by_light(in));
   std::vector<BeamResult> per(static_cast<std::size_t>(nb));
 #ifdef TORCHVEC_WITH_OPENMP
 #pragma omp parallel if (nb >= kMinParallelBeams)
@@ -521,7 +785,8 @@ void shadow_beam_polygons(const ShadowInputs& in, const ShadowBeams& beams, cons
 #pragma omp for schedule(dynamic, 8)
 #endif
     for (std::int64_t b = 0; b < nb; ++b)
-      run_beam(in, beams, b, hit_indices + hit_offsets[b], hit_offsets[b + 1] - hit_offsets[b], engine, per[b]);
+      run_beam(in, beams, b, hit_indices + hit_offsets[b], hit_offsets[b + 1] - hit_offsets[b], subtract, planes,
+               engine, per[b]);
   }
   out = ShadowPolygons{};
   out.offsets.assign(1, 0);

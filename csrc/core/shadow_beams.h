@@ -23,13 +23,20 @@
 //      cover no solid angle; this is what keeps coplanar neighbours of the own face from
 //      leaking or blocking), clipped in 3D to the near plane (a crossing face becomes 1 or
 //      2 "pieces"), projected with depth -1/z (affine in the image, smaller = nearer),
-//      dropped when they miss the window (separating axes), labelled (each front face of the beam's light its own label, every other face one
-//      shared occluder label: back faces of the light and other lights' faces occlude),
-//      vectorized nearest first (the result does not depend on the order; the speed
-//      does: 3.7x under the spot cow) and stopped once all that is visible is nearer than
-//      the rest (25% fewer insertions there, same result), and the visible polygons owned by the light's front faces kept with
-//      their provenance expressed in pieces (encoding: torchvec/shadow_beams.py, the one
-//      place it is documented; the numbers below mirror it).
+//      dropped when they miss the window (separating axes). Each front face of the beam's
+//      light is a light piece; every other face occludes (back faces of the light and
+//      other lights' faces too). Then one of two paths:
+//      - subtraction (the usual case): the light is planar and every occluder lies wholly
+//        on the point's side of its plane (or wholly behind it: dropped). The light's
+//        faces go into the engine, the uncovered window is dropped, and each occluder's
+//        outline is cut out (Vectorizer::subtract), with no depth tests, until nothing is
+//        left. Any order gives the same result.
+//      - depths (otherwise): every piece is vectorized, nearest first (the result does not
+//        depend on the order; the speed does: 3.7x under the spot cow), each occluder
+//        with a label of its own, stopped once all that is visible is nearer than the rest.
+//      The visible polygons owned by the light's front faces are kept with their
+//      provenance expressed in pieces (encoding: torchvec/shadow_beams.py, the one place
+//      it is documented; the numbers below mirror it).
 //
 // Plain arrays and std containers only (no torch). Beams run in parallel (OpenMP, from 16
 // beams / 256 points on), one engine per thread; outputs are concatenated in beam order,
@@ -59,6 +66,13 @@ struct ShadowInputs {
   const double* normals = nullptr;       // [S][3] unit, the side being shaded
   const std::int64_t* own_face = nullptr;// [S] face each point lies on, -1 = none
   std::int64_t num_points = 0;           // S
+  // Optional [F]: +m for the faces of closed surface m (m >= 1: a mesh whose every edge
+  // joins exactly two faces of opposite winding) with outward normals, -m for one with
+  // inward normals, 0 for other faces. A ray from any point that meets a closed surface
+  // leaves it through a face seen from behind (outward normals), so where a closed mesh
+  // lies wholly between the point and a planar light's plane, its faces seen from the
+  // front are left out of the beam: half the occluders, the same shadow.
+  const std::int64_t* closed = nullptr;
 };
 
 // Stage 1 result, one entry per beam (ordered by point, then light).
@@ -96,7 +110,11 @@ struct ShadowPolygons {
 };
 
 // hit_offsets [B + 1] / hit_indices: the faces meeting each beam's frustum.
+// subtract: where the light is planar and every occluder lies wholly in front of its
+// plane (the usual case), subtract the occluders' outlines from the light instead of
+// resolving depths (Vectorizer::subtract): the same polygons up to ties, found faster;
+// false always runs the full engine (for comparison).
 void shadow_beam_polygons(const ShadowInputs& in, const ShadowBeams& beams, const std::int64_t* hit_offsets,
-                          const std::int64_t* hit_indices, ShadowPolygons& out);
+                          const std::int64_t* hit_indices, bool subtract, ShadowPolygons& out);
 
 }  // namespace tv

@@ -82,6 +82,7 @@ void Vbvh::location(std::int32_t poly, std::int32_t& parent, std::int32_t& slot)
 
 void Vbvh::query(const Box& box, double zmin, std::vector<std::int32_t>& polys) const {
   polys.clear();
+  if (leaf_count() == 0) return;
   if (root_ < 0) {
     const VisiblePolygon& p = polys_[~root_];
     if (bounds(p.ring).overlaps(box) && !(p.zmax < zmin)) polys.push_back(~root_);
@@ -159,8 +160,9 @@ void Vbvh::remove(std::int32_t poly) {
   polys_[poly].node = -1;
   polys_[poly].ring.clear();
   free_polys_.push_back(poly);
-  if (parent < 0) {  // the root itself: cannot happen while another leaf holds the merge
-    root_ = 0;
+  if (parent < 0) {  // the last polygon: the tree is empty (leaf_count() is 0)
+    nodes_.clear();
+    free_nodes_.clear();
     return;
   }
   const VbvhNode& p = nodes_[parent];
@@ -200,6 +202,7 @@ void Vbvh::rebuild() {
     ids.push_back(std::int32_t(i));
     rebuild_boxes_[i] = bounds(polys_[i].ring);
   }
+  if (ids.empty()) return;
   nodes_.clear();
   free_nodes_.clear();
   Box box;

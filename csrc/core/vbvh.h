@@ -15,6 +15,7 @@
 #include <algorithm>
 #include <climits>
 #include <cstdint>
+#include <limits>
 #include <vector>
 
 #include "convex_polygon.h"
@@ -50,7 +51,8 @@ class Vbvh {
   // Replace polygon `poly` by a balanced subtree of new polygons (paper Fig. 4). Appends
   // to `made` the ids of the polygons made, in the order of `pieces`.
   void replace(std::int32_t poly, std::vector<VisiblePolygon>& pieces, std::vector<std::int32_t>* made);
-  // Remove a polygon; its sibling takes the parent's place.
+  // Remove a polygon; its sibling takes the parent's place. Removing the last one leaves
+  // an empty tree (leaf_count() == 0), which queries find nothing in.
   void remove(std::int32_t poly);
   // Distance from the root (for the merge heuristic: keep the leaf closest to the root).
   int depth(std::int32_t poly) const;
@@ -66,6 +68,7 @@ class Vbvh {
   // Farthest visible depth over the whole window (the root's depth bound): a triangle
   // whose nearest point is behind it is hidden everywhere.
   double zmax() const {
+    if (leaf_count() == 0) return -std::numeric_limits<double>::infinity();
     return root_ < 0 ? polys_[~root_].zmax : std::max(nodes_[root_].zmax[0], nodes_[root_].zmax[1]);
   }
   VisiblePolygon& poly(std::int32_t id) { return polys_[id]; }

@@ -677,4 +677,119 @@ void merge_convex_neighbours(std::vector<Ring>& rings, std::vector<std::int32_t>
   owners.resize(w);
 }
 
+// --- subtraction (shadow beams with a planar light; see vectorizer.h) -----------------
+
+void Vectorizer::edge_cuts(std::int32_t t, const Ring& tri) {
+  // As in insert: cut along the input edges through the rounded input vertices.
+  const std::size_t nt = tri.size();
+  w_.cut_a.resize(nt);
+  w_.cut_b.resize(nt);
+  const double* v = tri_ + 9 * std::int64_t(t);
+  for (std::size_t j = 0; j < nt; ++j) {
+    const Point& ra = tri[j].p;
+    const Point& rb = tri[j + 1 == nt ? 0 : j + 1].p;
+    w_.cut_a[j] = ra;
+    w_.cut_b[j] = rb;
+    const std::int32_t l = tri[j].line;
+    if (l >= 3 * n_ || l / 3 != t) continue;
+    const int e = l % 3;
+    const double* p = v + 3 * e;
+    const double* q = v + 3 * ((e + 1) % 3);
+    if (!(std::fabs(p[0]) <= kGuard && std::fabs(p[1]) <= kGuard && std::fabs(q[0]) <= kGuard &&
+          std::fabs(q[1]) <= kGuard))
+      continue;
+    Point pa{to_fixed(p[0]), to_fixed(p[1])}, pb{to_fixed(q[0]), to_fixed(q[1])};
+    if (i128(pb.x - pa.x) * (rb.x - ra.x) + i128(pb.y - pa.y) * (rb.y - ra.y) < 0) std::swap(pa, pb);
+    w_.cut_a[j] = pa;
+    w_.cut_b[j] = pb;
+  }
+}
+
+bool Vectorizer::separated_from(const Ring& host, const Ring& tri) const {
+  const std::size_t nt = tri.size(), nh = host.size();
+  for (std::size_t j = 0; j < nt; ++j) {
+    bool all_right = true;
+    for (const Vertex& v : host) {
+      if (cross(w_.cut_a[j], w_.cut_b[j], v.p) > 0) {
+        all_right = false;
+        break;
+      }
+    }
+    if (all_right) return true;
+  }
+  for (std::size_t i = 0; i < nh; ++i) {
+    const Point& a = host[i].p;
+    const Point& b = host[i + 1 == nh ? 0 : i + 1].p;
+    bool all_right = true;
+    for (std::size_t j = 0; j < nt && all_right; ++j) all_right = cross(a, b, tri[j].p) <= 0;
+    if (all_right) return true;
+  }
+  return false;
+}
+
+void Vectorizer::drop_uncovered() {
+  std::vector<std::int32_t>& ids = w_.leaves;
+  ids.clear();
+  const std::vector<VisiblePolygon>& polys = tree_.polygons();
+  for (std::size_t i = 0; i < polys.size(); ++i)
+    if (polys[i].node >= 0 && polys[i].owner < 0) ids.push_back(std::int32_t(i));
+  for (const std::int32_t id : ids) tree_.remove(id);
+}
+
+void Vectorizer::subtract(std::int64_t t64) {
+  if (empty()) return;
+  const std::int32_t t = std::int32_t(t64);
+  Ring &tri = w_.tri, &cur = w_.cur, &left = w_.left, &right = w_.right;
+  std::vector<int>& s = w_.s;
+  std::vector<i128>& c = w_.c;
+  std::vector<std::int32_t>& leaves = w_.leaves;
+  std::vector<VisiblePolygon>& pieces = w_.pieces;
+  std::vector<Ring>& residuals = w_.residuals;
+
+  maybe_rebuild();
+  if (!fixed_point_polygon(t, tri)) return;
+  tree_.query(bounds(tri), -kInf, leaves);
+  if (leaves.empty()) return;
+  edge_cuts(t, tri);
+  const std::size_t nt = tri.size();
+  for (const std::int32_t leaf : leaves) {
+    const VisiblePolygon& host = tree_.poly(leaf);
+    if (separated_from(host.ring, tri)) continue;
+    const std::int32_t owner = host.owner;
+    const std::size_t prov_mark = extra_provs_.size(), line_mark = extra_lines_.size();
+    // What lies outside the triangle stays, as at most one convex piece per edge.
+    cur = host.ring;
+    residuals.clear();
+    bool overlap = true;
+    for (std::size_t j = 0; j < nt && overlap; ++j) {
+      const std::int32_t line = tri[j].line;
+      const int side = classify_against(cur, w_.cut_a[j], w_.cut_b[j], line, s, c);
+      if (side > 0) continue;
+      if (side < 0) {
+        overlap = false;
+        break;
+      }
+      split_exact(cur, s, c, line, left, right, [&](std::int32_t edge, Point& p) { return snap(add_crossing(edge, line), p); });
+      if (make_convex(right)) residuals.push_back(std::move(right));
+      cur.swap(left);
+      overlap = make_convex(cur);
+    }
+    if (!overlap) {  // untouched: forget the crossings made while finding out
+      extra_provs_.resize(prov_mark);
+      extra_lines_.resize(line_mark);
+      continue;
+    }
+    if (residuals.empty()) {
+      tree_.remove(leaf);
+      continue;
+    }
+    pieces.clear();
+    for (Ring& r : residuals) {
+      const double zmax = ring_zmax(owner, r);
+      pieces.push_back(VisiblePolygon{std::move(r), owner, -1, zmax});
+    }
+    tree_.replace(leaf, pieces, nullptr);
+  }
+}
+
 }  // namespace tv

@@ -54,7 +54,21 @@ class Vectorizer {
   std::int32_t add_crossing(std::int32_t line_a, std::int32_t line_b);
   std::int32_t add_line(LineRec l);
 
+  // Subtraction, for shadow beams whose occluders all lie in front of a planar light
+  // (csrc/core/shadow_beams.cpp checks that): once the light's faces are inserted, only
+  // what is left of them matters. drop_uncovered() removes the uncovered window;
+  // subtract(t) then cuts triangle t's outline out of every polygon left, with no depth
+  // test, and removes what it covers, so hidden occluders find an emptier tree and a
+  // fully occluded light ends with an empty one. Any order gives the same result.
+  void drop_uncovered();
+  void subtract(std::int64_t triangle);
+  bool empty() const { return tree_.leaf_count() == 0; }
+
  private:
+  // Cut lines of triangle t's clipped outline `tri` into w_.cut_a / w_.cut_b (see insert).
+  void edge_cuts(std::int32_t t, const Ring& tri);
+  // True when `host` and `tri` are apart along one of their edges.
+  bool separated_from(const Ring& host, const Ring& tri) const;
   struct Plane {
     double a, b, c, lo, hi;  // z = a x + b y + c, clamped to the triangle's depth range
     double at(double x, double y) const {

@@ -69,8 +69,14 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tenso
     const at::Tensor& triangles, const at::Tensor& emitter, const at::Tensor& points, const at::Tensor& normals,
     const at::Tensor& own_face, const at::Tensor& beam_point, const at::Tensor& beam_light, const at::Tensor& frame,
     const at::Tensor& window, const at::Tensor& hull, const at::Tensor& hull_size, const at::Tensor& near,
-    const at::Tensor& hit_offsets, const at::Tensor& hit_indices) {
-  const tv::ShadowInputs in = shadow_inputs(triangles, emitter, points, normals, own_face);
+    const at::Tensor& hit_offsets, const at::Tensor& hit_indices, bool subtract, const c10::optional<at::Tensor>& closed) {
+  tv::ShadowInputs in = shadow_inputs(triangles, emitter, points, normals, own_face);
+  if (closed.has_value()) {
+    check_cpu_contiguous(*closed, at::kLong, "closed");
+    TORCH_CHECK_VALUE(closed->dim() == 1 && closed->size(0) == in.num_faces, "closed must have shape [", in.num_faces,
+                      "]");
+    in.closed = closed->data_ptr<std::int64_t>();
+  }
   check_cpu_contiguous(beam_point, at::kLong, "beam_point");
   check_cpu_contiguous(beam_light, at::kLong, "beam_light");
   check_cpu_contiguous(frame, at::kDouble, "frame");
@@ -118,7 +124,7 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tenso
   beams.hull_size.assign(hull_size.data_ptr<std::int64_t>(), hull_size.data_ptr<std::int64_t>() + n);
   beams.near.assign(near.data_ptr<double>(), near.data_ptr<double>() + n);
   tv::ShadowPolygons out;
-  tv::shadow_beam_polygons(in, beams, ho, hi, out);
+  tv::shadow_beam_polygons(in, beams, ho, hi, subtract, out);
   const std::int64_t v = std::int64_t(out.directions.size() / 3), p = std::int64_t(out.beam.size());
   const std::int64_t q = std::int64_t(out.piece_beam.size());
   return {vector_to_tensor(out.directions, {v, 3}, at::kDouble), vector_to_tensor(out.offsets, {p + 1}, at::kLong),
@@ -137,7 +143,7 @@ TORCH_LIBRARY_FRAGMENT(torchvec, m) {
   m.def(
       "shadow_beam_polygons(Tensor triangles, Tensor emitter, Tensor points, Tensor normals, Tensor own_face, "
       "Tensor beam_point, Tensor beam_light, Tensor frame, Tensor window, Tensor hull, Tensor hull_size, Tensor near, "
-      "Tensor hit_offsets, Tensor hit_indices) -> (Tensor directions, Tensor offsets, Tensor beam, Tensor face, Tensor provenance, "
+      "Tensor hit_offsets, Tensor hit_indices, bool subtract=True, Tensor? closed=None) -> (Tensor directions, Tensor offsets, Tensor beam, Tensor face, Tensor provenance, "
       "Tensor pieces, Tensor piece_beam)");
 }
 
