@@ -79,12 +79,60 @@ def test_lambertian_ground_under_square_light_matches_closed_form(request, shado
     cam = down_camera(8, 6)
     albedo, radiance, h, half = (0.8, 0.5, 0.2), (2.0, 3.0, 1.0), 1.0, 0.5
     scene = torchvec.Scene([ground(albedo)], [square_light(half=half, height=h, radiance=radiance)], camera=cam)
-    img = torchvec.render(scene, mode="direct").reshape(-1, 3).numpy()
+    img = torchvec.render(scene, mode="direct", refine=0).reshape(-1, 3).numpy()
     # Every pixel is wholly inside one face: its shading point is the pixel centre's ray hit.
     pts = ground_points(cam, pixel_centres(8, 6))
     ff = np.array([direct_oracle.rectangle_form_factor(p[0], p[1], h, -half, half, -half, half) for p in pts])
     expect = ff[:, None] * np.array(albedo) * np.array(radiance)
     np.testing.assert_allclose(img, expect, rtol=1e-10, atol=1e-12)
+
+
+@pytest.mark.parametrize("shadows", [False, True])
+def test_refined_pixels_are_shaded_at_their_sub_cell_centres(request, shadows):
+    # refine=1: every pixel (all bend here) is cut into 2x2 cells, each shaded at its
+    # centre's ray hit, and the pixel is their mean: the closed form there, to rounding.
+    if not shadows:
+        request.getfixturevalue("unshadowed")
+    cam = down_camera(8, 6)
+    albedo, radiance, h, half = (0.8, 0.5, 0.2), (2.0, 3.0, 1.0), 1.0, 0.5
+    scene = torchvec.Scene([ground(albedo)], [square_light(half=half, height=h, radiance=radiance)], camera=cam)
+    img = torchvec.render(scene, mode="direct", refine=1.0).reshape(-1, 3).numpy()
+    centres = pixel_centres(8, 6)
+    offsets = np.array([[-0.5, 0.5], [0.5, 0.5], [-0.5, -0.5], [0.5, -0.5]]) * np.array([2 / 8 / 2, 2 / 6 / 2])
+    ff = np.zeros(len(centres))
+    for o in offsets:
+        pts = ground_points(cam, centres + o)
+        ff += np.array([direct_oracle.rectangle_form_factor(p[0], p[1], h, -half, half, -half, half) for p in pts]) / 4
+    expect = ff[:, None] * np.array(albedo) * np.array(radiance)
+    np.testing.assert_allclose(img, expect, rtol=1e-10, atol=1e-12)
+    once = torchvec.render(scene, mode="direct", refine=0).reshape(-1, 3).numpy()
+    assert np.abs(once - expect).max() > 1e-5  # refinement changed the image
+
+
+def test_refinement_moves_a_penumbra_towards_the_supersampled_image():
+    # The soft-shadow scene at 6x6 with refine=1 against the same scene at 24x24 with
+    # one point per piece, box-filtered 4x4: refinement must cut the rms error.
+    occluder = torchvec.Mesh(
+        t(-0.25, -0.6, 0.8, 0.05, -0.6, 0.75, 0.05, 0.4, 0.85, -0.25, 0.4, 0.8).reshape(4, 3),
+        torch.tensor([[0, 1, 2], [0, 2, 3]]), torchvec.Diffuse(t(0.5, 0.5, 0.5)), name="occluder")
+    light = square_light(half=0.4, height=1.5, radiance=(4.0, 4.0, 4.0))
+
+    def image(size, refine):
+        cam = down_camera(size, size, origin=(0.05, 0.02, 0.5), fov=100.0)
+        scene = torchvec.Scene([ground((0.9, 0.9, 0.9)), occluder], [light], camera=cam)
+        return torchvec.render(scene, mode="direct", refine=refine).numpy()
+
+    fine = image(24, 0).reshape(6, 4, 6, 4, 3).mean((1, 3))
+    err_once = np.sqrt(np.mean((image(6, 0) - fine) ** 2))
+    err_refined = np.sqrt(np.mean((image(6, 1.0) - fine) ** 2))
+    assert err_refined < 0.5 * err_once, (err_refined, err_once)
+
+
+def test_refine_is_validated():
+    scene = torchvec.Scene([ground()], [square_light()], camera=down_camera(2, 2))
+    for bad in (-0.1, 1.5, True, "0.1"):
+        with pytest.raises(ValueError, match="refine"):
+            torchvec.render(scene, mode="direct", refine=bad)
 
 
 def test_output_dtype_and_shape():
@@ -261,7 +309,7 @@ def test_soft_shadow_matches_monte_carlo():
     )
     light = square_light(half=0.4, height=1.5, radiance=(4.0, 4.0, 4.0))
     scene = torchvec.Scene([ground((0.9, 0.9, 0.9)), occluder], [light], camera=cam)
-    img = torchvec.render(scene, mode="direct").reshape(-1, 3).numpy()
+    img = torchvec.render(scene, mode="direct", refine=0).reshape(-1, 3).numpy()
     pts = ground_points(cam, pixel_centres(6, 6))
     lt = scene.geometry().triangles.detach().numpy()[-2:]
     occ = occluder.triangles().numpy()
@@ -326,7 +374,8 @@ def test_rough_conductor_uses_ltc(unshadowed):
     alpha = 0.3
     mat = torchvec.RoughConductor(alpha=t(alpha), specular_reflectance=t(0.9, 0.6, 0.3))
     light = square_light(half=0.5, height=1.0, radiance=(2.0, 2.0, 2.0))
-    img = torchvec.render(torchvec.Scene([ground(material=mat)], [light], camera=cam), mode="direct").reshape(-1, 3)
+    img = torchvec.render(torchvec.Scene([ground(material=mat)], [light], camera=cam), mode="direct",
+                          refine=0).reshape(-1, 3)
     pts = torch.as_tensor(ground_points(cam, pixel_centres(6, 5)))
     corners = light.vertices.detach()[[0, 3, 2, 1]]  # counter-clockwise seen from below
     expect = []

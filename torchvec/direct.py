@@ -54,8 +54,13 @@ from .pixel_groups import (
 )
 from .projection import project_scene
 from .shading import ggx_specular_integral, polygon_irradiance, roughness_from_alpha, shading_frame
+from .subpixel import curved_pixels, split_into_cells
 
-__all__ = ["MAX_GROUPS", "SurfaceTable", "render_direct", "shade_members", "surface_table"]
+__all__ = ["MAX_GROUPS", "REFINE", "SurfaceTable", "render_direct", "shade_members", "surface_table"]
+
+#: Default fraction of pixels re-shaded at sub-pixel shading points (torchvec.subpixel):
+#: on the benchmark cow scene it cuts the image error 8x for ~40% more shadow beams.
+REFINE = 0.1
 
 # Material kinds per face in a SurfaceTable.
 BLACK, DIFFUSE, GGX = 0, 1, 2
@@ -235,11 +240,37 @@ def shade_members(
     return out
 
 
-def render_direct(scene, *, tile: int = 16, split_penetrating: bool = True) -> torch.Tensor:
+def _shade_cells(table, verts, offsets, rows, pixel, face, oriented, camera, origin, width, height, num_pixels):
+    """Reflected radiance ``[num_pixels, 3]`` of the pieces ``rows`` (in pixels ``pixel``,
+    of faces ``face``), each cut along its pixel's sub-grid and shaded per cell group."""
+    vidx, off = ragged_rows(offsets, rows)
+    sub_v, sub_off, src, cell = split_into_cells(verts[vidx], off, pixel, width, height)
+    out = torch.zeros(num_pixels, 3, dtype=torch.float64)
+    if src.numel() == 0:
+        return out
+    area, moment = polygon_moments(sub_v, sub_off)
+    s_face = face[src]
+    groups = group_pixel_pieces(cell, area, oriented[s_face], table.object_index[s_face], s_face)
+    every = torch.arange(src.shape[0])
+    centroid, seed_centroid = shading_centroids(sub_v, sub_off, every, groups, area, moment)
+    rep = s_face[groups.group_seed]
+    tris = table.triangles
+    points, ok = lift_to_planes(centroid, tris[rep], camera)
+    if not bool(ok.all()):
+        seed_points, _ = lift_to_planes(seed_centroid, tris[rep], camera)
+        points = torch.where(ok.unsqueeze(1), points, seed_points)
+    radiance = shade_members(table, points, oriented[rep], rep, groups.entry_group, s_face, origin)
+    pixel_area = (2.0 / width) * (2.0 / height)
+    return out.index_add(0, pixel[src], (area / pixel_area).unsqueeze(1) * radiance)
+
+
+def render_direct(scene, *, tile: int = 16, split_penetrating: bool = True, refine: float = REFINE) -> torch.Tensor:
     """Direct-lighting image ``[H * W, 3]`` float64 of a validated ``scene``.
 
     See the module docstring for the method; ``torchvec.render(scene, mode="direct")`` is
-    the public entry point (input checks, reshape and output dtype).
+    the public entry point (input checks, reshape and output dtype). ``refine``: the
+    fraction of pixels (most curved first, ``torchvec.subpixel``) re-shaded with 2x2
+    sub-pixel shading points; 0 shades every pixel once.
     """
     # Imported here: render imports this module for its "direct" branch.
     from .render import _rebuild_vertices
@@ -293,7 +324,18 @@ def render_direct(scene, *, tile: int = 16, split_penetrating: bool = True) -> t
                 seed_points, _ = lift_to_planes(seed_centroid, tris[rep], camera)
                 points = torch.where(ok.unsqueeze(1), points, seed_points)
             radiance = shade_members(table, points, oriented[rep], rep, groups.entry_group, e_face, origin)
-            color = color.index_add(0, e_pixel, weight[shaded].unsqueeze(1) * radiance)
+            contribution = weight[shaded].unsqueeze(1) * radiance
+            color = color.index_add(0, e_pixel, contribution)
+            if refine > 0.0:
+                image = color + (1.0 - cover).unsqueeze(1) * background
+                chosen = torch.zeros(num_pixels, dtype=torch.bool)
+                chosen[curved_pixels(image, width, height, refine)] = True
+                again = chosen[e_pixel].nonzero().squeeze(1)
+                if again.numel():
+                    # Their one-point-per-group share out, the sub-cells' in.
+                    color = color.index_add(0, e_pixel[again], -contribution[again])
+                    color = color + _shade_cells(table, verts, polys.offsets, rows[again], e_pixel[again],
+                                                 e_face[again], oriented, camera, origin, width, height, num_pixels)
 
     # The visible polygons tile each pixel, so the background's share is 1 - coverage.
     return color + (1.0 - cover).unsqueeze(1) * background

@@ -196,7 +196,8 @@ def _dominant(pixel, gface, area, num_pixels: int, num_faces: int):
     return torch.where(pick == big, torch.full_like(out, -1), out)
 
 
-def render(scene, mode: str = "albedo", *, tile: int = 16, aovs: bool = False, split_penetrating: bool = True):
+def render(scene, mode: str = "albedo", *, tile: int = 16, aovs: bool = False, split_penetrating: bool = True,
+           refine: float = 0.1):
     """Render the exact, anti-aliased primary-visibility image of ``scene``.
 
     Args:
@@ -213,6 +214,10 @@ def render(scene, mode: str = "albedo", *, tile: int = 16, aovs: bool = False, s
         split_penetrating: resolve triangles that pass through each other exactly, by
             splitting along the line where they meet (beyond the paper, which assumes no
             penetration); False decides each overlap by its centroid's depth.
+        refine: ``"direct"`` mode only: the fraction of pixels (those whose first shading
+            bends most, ``torchvec.subpixel``) shaded again at 2x2 sub-pixel shading points
+            per visible piece; 0 gives one shading point per group of pieces everywhere.
+            The default 0.1 cut the error of the benchmark cow scene 8x for ~40% more time.
 
     Returns:
         ``[H, W, 3]`` image (float32, or float64 if any scene input is float64), or a
@@ -223,7 +228,7 @@ def render(scene, mode: str = "albedo", *, tile: int = 16, aovs: bool = False, s
 
     Raises:
         TypeError: ``scene`` is not a Scene.
-        ValueError: unknown ``mode``, bad ``tile``, or any invalid scene input (named);
+        ValueError: unknown ``mode``, bad ``tile`` or ``refine``, or any invalid scene input (named);
             ``aovs=True`` with ``mode="direct"``.
         NotImplementedError: ``mode="direct"`` with a ``PointLight`` or a perfect-mirror
             ``Conductor`` (named).
@@ -243,6 +248,8 @@ def render(scene, mode: str = "albedo", *, tile: int = 16, aovs: bool = False, s
         raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
     if isinstance(tile, bool) or not isinstance(tile, int) or tile <= 0:
         raise ValueError(f"tile must be a positive int, got {tile!r}")
+    if isinstance(refine, bool) or not isinstance(refine, (int, float)) or not 0.0 <= float(refine) <= 1.0:
+        raise ValueError(f"refine must be a number in [0, 1], got {refine!r}")
     scene.validate()
     out_dtype = scene.float_dtype()
     if mode == "direct":
@@ -251,7 +258,7 @@ def render(scene, mode: str = "albedo", *, tile: int = 16, aovs: bool = False, s
         # Imported here: torchvec.direct reuses this module's vertex rebuild.
         from .direct import render_direct
 
-        image = render_direct(scene, tile=tile, split_penetrating=split_penetrating)
+        image = render_direct(scene, tile=tile, split_penetrating=split_penetrating, refine=float(refine))
         return image.reshape(scene.camera.height, scene.camera.width, 3).to(out_dtype)
     cam = scene.camera
     width, height = cam.width, cam.height

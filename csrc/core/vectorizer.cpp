@@ -763,6 +763,11 @@ void Vectorizer::subtract(std::int64_t t64) {
     bool overlap = true;
     for (std::size_t j = 0; j < nt && overlap; ++j) {
       const std::int32_t line = tri[j].line;
+      // An edge along the window's border (where the window clipped the triangle) cuts
+      // nothing: all that is left lies inside the window. Only rounding could make it cut,
+      // and a light edge running just inside the border would then cross it at a sliver
+      // angle, a vertex no provenance rebuilds well.
+      if (line >= 3 * n_ && line < 3 * n_ + k_) continue;
       const int side = classify_against(cur, w_.cut_a[j], w_.cut_b[j], line, s, c);
       if (side > 0) continue;
       if (side < 0) {
