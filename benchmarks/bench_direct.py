@@ -23,6 +23,10 @@ then, against a ``--ref-spp`` (4096) Mitsuba ``direct`` reference:
                 RMSE of both to central finite differences of our own renders (step
                 ``--fd-step``; our image is deterministic, so the FD is noise-free).
 
+and, with ``--supersample K`` (4 by default), our own render at K times the size,
+box-filtered: a reference for our error far below Mitsuba's reference noise, against which
+Mitsuba's uncapped equal-time render is compared too.
+
 Paper anchor: Cow (23k triangles, 3 lights) 2.1 s forward, 3.8 s with AD on 16 threads of
 an i9-9900K; issue target: within 2x of that on this 2-core machine, and >= 10x lower RMSE
 than Mitsuba at equal time. Results: ``benchmarks/results/direct.json`` and ``direct.png``
@@ -107,7 +111,7 @@ def write_scene(folder: Path, size: int, subdivide: int) -> tuple[Path, int]:
 # --- workers (subprocesses) ---------------------------------------------------------------
 
 
-def worker_torchvec(xml: str, threads: int, out: str, fd_step: float, derivatives: bool) -> dict:
+def worker_torchvec(xml: str, threads: int, out: str, fd_step: float, derivatives: bool, forward_only: bool = False) -> dict:
     import torch
 
     import torchvec
@@ -123,6 +127,9 @@ def worker_torchvec(xml: str, threads: int, out: str, fd_step: float, derivative
     with torch.no_grad():
         image = torchvec.render(scene, mode="direct")
     result["forward_s"] = time.perf_counter() - t0
+    if forward_only:
+        np.savez(out, image=image.numpy())
+        return result
 
     leaves = [o.vertices.clone().requires_grad_() for o in objects]
     for o, v in zip(objects, leaves):
@@ -202,6 +209,12 @@ def worker_mitsuba(xml: str, out: str, ref_spp: int, seconds: float, jvp_seconds
     result["equal_time"] = {"spp": spp, "seconds": time.perf_counter() - t0, "target_seconds": seconds,
                             "capped_at_quarter_of_reference": capped}
     arrays = {"reference": ref, "equal_time": eq}
+    if capped:
+        # Uncapped, for the comparison against our supersampled image (not Mitsuba's noise).
+        full = max(1, int(round(seconds / per_spp)))
+        t0 = time.perf_counter()
+        arrays["equal_time_uncapped"] = render(full, 10)
+        result["equal_time_uncapped"] = {"spp": full, "seconds": time.perf_counter() - t0}
 
     if jvp_seconds is not None and variant.startswith("llvm"):
         projective = mi.load_dict({"type": "direct_projective"})
@@ -283,6 +296,9 @@ def main(argv=None) -> None:
     p.add_argument("--fd-step", type=float, default=1e-3, help="central-difference step of the light height")
     p.add_argument("--no-mitsuba", action="store_true", help="time torchvec only")
     p.add_argument("--no-gradients", action="store_true", help="skip the derivative-image comparison")
+    p.add_argument("--supersample", type=int, default=4,
+                   help="also render ours at this many times the size and box-filter it: the reference for our "
+                        "error, far below Mitsuba's reference noise (0 = skip)")
     p.add_argument("--json", default=str(RESULTS), help="results file")
     p.add_argument("--png", default=str(PNG), help="comparison image")
     p.add_argument("--worker", choices=("torchvec", "mitsuba"), help=argparse.SUPPRESS)
@@ -291,10 +307,12 @@ def main(argv=None) -> None:
     p.add_argument("--seconds", type=float, help=argparse.SUPPRESS)
     p.add_argument("--jvp-seconds", type=float, help=argparse.SUPPRESS)
     p.add_argument("--derivatives", action="store_true", help=argparse.SUPPRESS)
+    p.add_argument("--forward-only", action="store_true", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
 
     if args.worker == "torchvec":
-        print(_MARK + json.dumps(worker_torchvec(args.xml, args.threads[0], args.out, args.fd_step, args.derivatives)))
+        print(_MARK + json.dumps(worker_torchvec(args.xml, args.threads[0], args.out, args.fd_step, args.derivatives,
+                                                 args.forward_only)))
         return
     if args.worker == "mitsuba":
         print(_MARK + json.dumps(worker_mitsuba(args.xml, args.out, args.ref_spp, args.seconds, args.jvp_seconds)))
@@ -316,6 +334,17 @@ def main(argv=None) -> None:
                   + (f", jvp {r['jvp_s']:.2f} s" if "jvp_s" in r else ""), flush=True)
         ours = np.load(tmp / f"tv{best}.npz")
         fwd_best = next(c for c in cases if c["threads"] == best)
+        fine = None
+        if args.supersample > 1:
+            k = args.supersample
+            big = tmp / "big"
+            big.mkdir()
+            xml_big, _ = write_scene(big, args.size * k, args.subdivide)
+            r = _run(["--worker", "torchvec", "--xml", str(xml_big), "--threads", str(best), "--out", str(tmp / "big.npz"),
+                      "--forward-only"], env_threads=best)
+            img = np.load(tmp / "big.npz")["image"]
+            fine = img.reshape(args.size, k, args.size, k, 3).mean((1, 3))
+            print(f"torchvec at {k}x the size ({args.size * k}^2), box-filtered: {r['forward_s']:.1f} s", flush=True)
 
         summary = {
             "target_forward_s": 2 * PAPER["forward_s"],
@@ -340,6 +369,22 @@ def main(argv=None) -> None:
             summary["rmse_ratio_mitsuba_over_ours"] = summary["rmse_mitsuba_equal_time_vs_reference"] / max(
                 summary["rmse_ours_vs_reference"], 1e-30
             )
+            if fine is not None:
+                # Against our supersampled image: our error without the reference's noise, and
+                # Mitsuba's whole error at equal time (uncapped); Mitsuba's own reference
+                # against it measures how far the two renderers' models differ (~its noise).
+                eq_full = mi_arrays["equal_time_uncapped"] if "equal_time_uncapped" in mi_arrays.files else mi_arrays["equal_time"]
+                sup = {
+                    "factor": args.supersample,
+                    "rmse_ours": _rmse(ours["image"], fine),
+                    "rmse_mitsuba_equal_time": _rmse(eq_full, fine),
+                    "rmse_mitsuba_reference": _rmse(ref, fine),
+                }
+                sup["rmse_ratio_mitsuba_over_ours"] = sup["rmse_mitsuba_equal_time"] / max(sup["rmse_ours"], 1e-30)
+                summary["vs_supersampled_ours"] = sup
+                print(f"RMSE vs our {args.supersample}x supersampled image: ours {sup['rmse_ours']:.3g}, mitsuba at "
+                      f"equal time {sup['rmse_mitsuba_equal_time']:.3g} (ratio {sup['rmse_ratio_mitsuba_over_ours']:.1f}), "
+                      f"mitsuba's reference {sup['rmse_mitsuba_reference']:.3g}", flush=True)
             print(f"RMSE vs reference: ours {summary['rmse_ours_vs_reference']:.3g}, mitsuba at equal time "
                   f"({mitsuba['equal_time']['spp']} spp in {mitsuba['equal_time']['seconds']:.2f} s"
                   f"{', capped' if mitsuba['equal_time']['capped_at_quarter_of_reference'] else ''}) "

@@ -9,7 +9,11 @@ test). Cases:
 * ``cow``: N random points on the cow's own surface (normal = face normal, own_face set),
   where the cow shadows itself.
 
-For each case and thread count (OMP_NUM_THREADS=1 and 2, one subprocess each, since the
+Each case runs every occlusion path (``--modes``): ``depth`` (the full engine, depths
+resolved), ``subtract`` (occluders' outlines cut out of the planar light) and
+``subtract+closed`` (also leaving out the closed cow's far layer: the renderer's default).
+
+For each case, path and thread count (OMP_NUM_THREADS=1 and 2, one subprocess each, since the
 OpenMP team size is fixed at start-up) it reports the best of ``--repeats`` runs: wall and
 CPU (process_time, all threads) microseconds per beam of the whole call, the part spent in
 the discrete C++ stages (``_run_engine``: beam set-up, frustum query, engine) and the rest
@@ -37,6 +41,10 @@ RESULTS = HERE / "results" / "shadow_beams.json"
 SPOT = ROOT / "torchvec" / "data" / "meshes" / "spot.obj"
 
 
+# visible_light_polygons keyword arguments of each occlusion path (closed: filled in per scene).
+MODES = {"depth": dict(subtract=False), "subtract": dict(subtract=True), "subtract+closed": dict(subtract=True, closed=True)}
+
+
 def _parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--points", type=int, default=3000, help="shading points per case")
@@ -44,6 +52,9 @@ def _parse_args(argv=None):
     p.add_argument("--threads", type=int, nargs="+", default=[1, 2], help="OMP_NUM_THREADS values")
     p.add_argument("--cases", nargs="+", default=["ground", "cow"], choices=["ground", "cow"])
     p.add_argument("--out", type=Path, default=RESULTS, help="JSON output")
+    p.add_argument("--modes", nargs="+", default=list(MODES), choices=list(MODES),
+                   help="occlusion paths to time: the full depth engine, subtraction from the planar light, and "
+                        "subtraction with the closed cow's far layer left out (the renderer's default)")
     p.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     return p.parse_args(argv)
 
@@ -102,6 +113,7 @@ def _worker(args) -> dict:
     import torch
 
     import torchvec.shadow_beams as sb
+    from torchvec.closed_meshes import closed_surface_ids
     from torchvec.scene_bvh import SceneBVH
 
     torch.set_num_threads(int(os.environ.get("OMP_NUM_THREADS", "1")))
@@ -126,26 +138,33 @@ def _worker(args) -> dict:
         hits = bvh.query_batch(pts[point], corners, near, far, axes=frame[:, 2].contiguous())
         beams = int(point.shape[0])
         cand = (hits.offsets[1:] - hits.offsets[:-1]).double()
-        best = None
-        for _ in range(args.repeats):
-            engine_time[:] = [0.0, 0.0]
-            w0, c0 = time.perf_counter(), time.process_time()
-            lp = sb.visible_light_polygons(tris, emitter, pts, nrm, own, bvh=bvh)
-            wall, cpu = time.perf_counter() - w0, time.process_time() - c0
-            row = dict(wall=wall, cpu=cpu, engine_wall=engine_time[0], engine_cpu=engine_time[1])
-            if best is None or row["wall"] < best["wall"]:
-                best = row
+        closed = closed_surface_ids(tris, torch.tensor([0, tris.shape[0] - 4, tris.shape[0]]))
         us = 1e6 / max(beams, 1)
-        out[case] = dict(
-            points=args.points, beams=beams, polygons=len(lp), polygons_per_point=len(lp) / args.points,
-            vertices=int(lp.directions.shape[0]),
-            candidates_per_beam=dict(mean=float(cand.mean()), median=float(cand.median()),
-                                     p90=float(cand.quantile(0.9))),
-            us_per_beam=dict(wall=best["wall"] * us, cpu=best["cpu"] * us,
-                             discrete_wall=best["engine_wall"] * us, discrete_cpu=best["engine_cpu"] * us,
-                             rebuild_wall=(best["wall"] - best["engine_wall"]) * us,
-                             rebuild_cpu=(best["cpu"] - best["engine_cpu"]) * us),
-            seconds=best)
+        out[case] = dict(points=args.points, beams=beams,
+                         candidates_per_beam=dict(mean=float(cand.mean()), median=float(cand.median()),
+                                                  p90=float(cand.quantile(0.9))), modes={})
+        best = {m: None for m in args.modes}
+        for _ in range(args.repeats):  # modes interleaved: a shared machine's noise hits them alike
+            for mode in args.modes:
+                kw = dict(MODES[mode])
+                if kw.get("closed"):
+                    kw["closed"] = closed
+                engine_time[:] = [0.0, 0.0]
+                w0, c0 = time.perf_counter(), time.process_time()
+                lp = sb.visible_light_polygons(tris, emitter, pts, nrm, own, bvh=bvh, **kw)
+                wall, cpu = time.perf_counter() - w0, time.process_time() - c0
+                row = dict(wall=wall, cpu=cpu, engine_wall=engine_time[0], engine_cpu=engine_time[1],
+                           polygons=len(lp), vertices=int(lp.directions.shape[0]))
+                if best[mode] is None or row["wall"] < best[mode]["wall"]:
+                    best[mode] = row
+        for mode, b in best.items():
+            out[case]["modes"][mode] = dict(
+                polygons_per_point=b["polygons"] / args.points, vertices=b["vertices"],
+                us_per_beam=dict(wall=b["wall"] * us, cpu=b["cpu"] * us,
+                                 discrete_wall=b["engine_wall"] * us, discrete_cpu=b["engine_cpu"] * us,
+                                 rebuild_wall=(b["wall"] - b["engine_wall"]) * us,
+                                 rebuild_cpu=(b["cpu"] - b["engine_cpu"]) * us),
+                seconds=b)
     return out
 
 
@@ -158,15 +177,17 @@ def main(argv=None):
     for threads in args.threads:
         env = dict(os.environ, OMP_NUM_THREADS=str(threads))
         cmd = [sys.executable, __file__, "--worker", "--points", str(args.points), "--repeats", str(args.repeats),
-               "--cases", *args.cases]
+               "--cases", *args.cases, "--modes", *args.modes]
         proc = subprocess.run(cmd, env=env, capture_output=True, text=True, check=True)
         res = json.loads(proc.stdout.strip().splitlines()[-1])
         results[str(threads)] = res
         for case, r in res.items():
-            u = r["us_per_beam"]
-            print(f"threads={threads} {case:6s} beams={r['beams']:6d} cand/beam={r['candidates_per_beam']['mean']:6.1f} "
-                  f"poly/pt={r['polygons_per_point']:5.2f}  us/beam wall={u['wall']:7.1f} cpu={u['cpu']:7.1f} "
-                  f"(discrete {u['discrete_wall']:6.1f}, rebuild {u['rebuild_wall']:6.1f})", flush=True)
+            for mode, m in r["modes"].items():
+                u = m["us_per_beam"]
+                print(f"threads={threads} {case:6s} {mode:15s} beams={r['beams']:6d} "
+                      f"cand/beam={r['candidates_per_beam']['mean']:6.1f} poly/pt={m['polygons_per_point']:5.2f}  "
+                      f"us/beam wall={u['wall']:7.1f} cpu={u['cpu']:7.1f} "
+                      f"(discrete {u['discrete_wall']:6.1f}, rebuild {u['rebuild_wall']:6.1f})", flush=True)
     import torch
 
     doc = dict(benchmark="shadow_beams", scene="spot cow + ground quad + one quad light", machine=platform.node(),

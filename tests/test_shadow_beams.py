@@ -555,11 +555,9 @@ def test_bad_inputs():
         visible_light_polygons(tris, em, p, n, own, bvh=SceneBVH(torch.cat([tris, tris])))
 
 
-@pytest.mark.slow
-def test_spot_cow_penumbrae_against_raycast():
-    # Ground points around the spot cow under a quad light (y up), where the cow casts
-    # penumbrae, against ray-cast quadrature over the light (120^2 samples per face: its
-    # error at shadow boundaries is ~1e-6 here; measured agreement 1e-7 .. 1.3e-6).
+def spot_cow_scene():
+    """(cow [C, 3, 3], ground [2, 3, 3] facing up, light [2, 3, 3] facing down, (cx, g, cz, ext)):
+    the spot cow, a ground quad under it and a quad light above it (y up)."""
     import os
 
     from torchvec.mesh_io import load_mesh
@@ -576,6 +574,15 @@ def test_spot_cow_penumbrae_against_raycast():
 
     ground = yquad(cx - 2 * ext, cx + 2 * ext, cz - 2 * ext, cz + 2 * ext, g, down=False)
     light = yquad(cx - 0.3 * ext, cx + 0.1 * ext, cz - 0.2 * ext, cz + 0.2 * ext, float(hi[1]) + 0.8 * ext, down=True)
+    return cow, ground, light, (cx, g, cz, ext)
+
+
+@pytest.mark.slow
+def test_spot_cow_penumbrae_against_raycast():
+    # Ground points around the spot cow under a quad light (y up), where the cow casts
+    # penumbrae, against ray-cast quadrature over the light (120^2 samples per face: its
+    # error at shadow boundaries is ~1e-6 here; measured agreement 1e-7 .. 1.3e-6).
+    cow, ground, light, (cx, g, cz, ext) = spot_cow_scene()
     tris = torch.cat([cow, ground, light])
     f = tris.shape[0]
     emitter = torch.full((f,), -1)
@@ -630,19 +637,7 @@ def test_subtraction_matches_the_full_engine(seed):
 def test_subtraction_on_the_spot_cow_matches_the_full_engine():
     # Ground points under and around the cow (umbra, penumbra and lit), and points on the
     # cow itself: the two paths agree to rounding on a real closed mesh.
-    import os
-
-    from torchvec.mesh_io import load_mesh
-
-    path = os.path.join(os.path.dirname(__file__), os.pardir, "torchvec", "data", "meshes", "spot.obj")
-    cow = load_mesh(path, dtype=F64).triangles().to(F64)
-    lo, hi = cow.reshape(-1, 3).min(0).values, cow.reshape(-1, 3).max(0).values
-    ext, g = float((hi - lo).max()), float(lo[1])
-    cx, cz = float(lo[0] + hi[0]) / 2, float(lo[2] + hi[2]) / 2
-    y = float(hi[1]) + 0.8 * ext
-    a, b, c, d = [cx - 0.3 * ext, y, cz - 0.2 * ext], [cx + 0.1 * ext, y, cz - 0.2 * ext], \
-        [cx + 0.1 * ext, y, cz + 0.2 * ext], [cx - 0.3 * ext, y, cz + 0.2 * ext]
-    light = torch.tensor([[a, b, c], [a, c, d]], dtype=F64)  # faces down
+    cow, _, light, (cx, g, cz, ext) = spot_cow_scene()
     tris = torch.cat([cow, light])
     emitter = torch.full((tris.shape[0],), -1)
     emitter[-2:] = 0

@@ -24,6 +24,9 @@ region integrals per pixel) with §5.2 (shading from area lights, Eqs. 8-10, 14)
    negative signed integral (the shading package's convention), hence the sign flips below.
 6. Pixel = sum over its pieces of area fraction x that piece's radiance, + the emitters seen
    directly (their front side only; radiance x coverage) + the background's share.
+7. Refinement (beyond the paper, ``torchvec.subpixel``): the ``refine`` fraction of pixels
+   whose image from step 6 bends most are shaded again, their pieces cut along the pixel's
+   2x2 sub-grid and grouped and shaded per cell; their step-6 share is replaced.
 
 Everything after the engine's discrete answers (which polygons, which light fragments) is
 differentiable torch, so one backward pass reaches mesh and light vertices (receivers and
