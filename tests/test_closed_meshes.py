@@ -112,3 +112,26 @@ def test_closed_argument_is_validated():
         visible_light_polygons(light, torch.tensor([0, 0]), pts, nrm, own, closed=torch.zeros(2))
     with pytest.raises(ValueError, match="closed"):
         visible_light_polygons(light, torch.tensor([0, 0]), pts, nrm, own, closed=torch.zeros(3, dtype=torch.int64))
+
+
+def test_gradients_through_the_near_layer_match_all_faces():
+    # The shadow's outline runs along silhouette edges, which the near and the far layer
+    # share: leaving the far layer out must give the same vertex gradients.
+    light = quad(-1, 1, -1, 1, 3.0)
+    tris0, closed = _ids(light, box(-0.5, 0.3, -0.4, 0.2, 0.8, 1.4), box(0.2, 0.7, 0.1, 0.6, 0.3, 0.6))
+    emitter = torch.tensor([0, 0] + [-1] * 24)
+    rng = np.random.default_rng(8)
+    pts = torch.tensor(np.c_[rng.uniform(-1.0, 1.0, (12, 2)), np.zeros(12)], dtype=F64)
+    nrm = torch.tensor([UP], dtype=F64).expand(12, 3).contiguous()
+    own = torch.full((12,), -1)
+    grads = []
+    for c in (closed, None):
+        tris = tris0.clone().requires_grad_(True)
+        e = irradiance(visible_light_polygons(tris, emitter, pts, nrm, own, closed=c), nrm)
+        (e * torch.arange(1, 13, dtype=F64)).sum().backward()
+        # Per mesh vertex (the sum over the faces' copies of it): a silhouette edge's
+        # gradient lands on the near face's copy in one case and the far face's in the other.
+        _, vid = torch.unique(tris0.reshape(-1, 3), dim=0, return_inverse=True)
+        grads.append(torch.zeros(int(vid.max()) + 1, 3, dtype=F64).index_add(0, vid, tris.grad.reshape(-1, 3)))
+    assert float(grads[1].abs().max()) > 1e-3  # the boxes' vertices do move the shadows
+    torch.testing.assert_close(grads[0], grads[1], rtol=1e-9, atol=1e-12)
