@@ -5,6 +5,7 @@
 #include <cmath>
 #include <limits>
 #include <stdexcept>
+#include <utility>
 
 #include "fixed_point.h"
 #include "provenance.h"
@@ -675,13 +676,13 @@ void run_beam(const ShadowInputs& in, const ShadowBeams& beams, std::int64_t bi,
   engine.reset(&beams.hull[2 * kMaxWindowHull * bi], int(beams.hull_size[bi]), tri.data(), labels.data(), n, opt);
   // Nearest first: the result does not depend on the order (paper §4), but the Visibility
   // BVH's depth bounds then reject most of what lies behind (the light comes last).
-  order.resize(std::size_t(n));
-  for (std::int64_t i = 0; i < n; ++i) order[i] = i;
   auto nearest = [&](std::int64_t i) { return std::min({tri[9 * i + 2], tri[9 * i + 5], tri[9 * i + 8]}); };
-  std::sort(order.begin(), order.end(), [&](std::int64_t x, std::int64_t y) {
-    const double dx = nearest(x), dy = nearest(y);
-    return dx < dy || (dx == dy && x < y);
-  });
+  thread_local std::vector<std::pair<double, std::int64_t>> keyed;
+  keyed.resize(std::size_t(n));
+  for (std::int64_t i = 0; i < n; ++i) keyed[std::size_t(i)] = {nearest(i), i};
+  std::sort(keyed.begin(), keyed.end());
+  order.resize(std::size_t(n));
+  for (std::int64_t i = 0; i < n; ++i) order[std::size_t(i)] = keyed[std::size_t(i)].second;
   if (subtracting) {
     // Every occluder lies wholly in front of the light's plane: the visible light is the
     // light minus the occluders' outlines, whatever their depths.
