@@ -89,8 +89,9 @@ def test_lambertian_ground_under_square_light_matches_closed_form(request, shado
 
 @pytest.mark.parametrize("shadows", [False, True])
 def test_refined_pixels_are_shaded_at_their_sub_cell_centres(request, shadows):
-    # refine=1: every pixel (all bend here) is cut into 2x2 cells, each shaded at its
-    # centre's ray hit, and the pixel is their mean: the closed form there, to rounding.
+    # refine=1: every pixel (all bend here) is cut into 2x2 cells, the most curved tenth
+    # into 4x4, each cell shaded at its centre's ray hit, the pixel their mean: the closed
+    # form at those centres, to rounding.
     if not shadows:
         request.getfixturevalue("unshadowed")
     cam = down_camera(8, 6)
@@ -98,15 +99,24 @@ def test_refined_pixels_are_shaded_at_their_sub_cell_centres(request, shadows):
     scene = torchvec.Scene([ground(albedo)], [square_light(half=half, height=h, radiance=radiance)], camera=cam)
     img = torchvec.render(scene, mode="direct", refine=1.0).reshape(-1, 3).numpy()
     centres = pixel_centres(8, 6)
-    offsets = np.array([[-0.5, 0.5], [0.5, 0.5], [-0.5, -0.5], [0.5, -0.5]]) * np.array([2 / 8 / 2, 2 / 6 / 2])
-    ff = np.zeros(len(centres))
-    for o in offsets:
-        pts = ground_points(cam, centres + o)
-        ff += np.array([direct_oracle.rectangle_form_factor(p[0], p[1], h, -half, half, -half, half) for p in pts]) / 4
-    expect = ff[:, None] * np.array(albedo) * np.array(radiance)
-    np.testing.assert_allclose(img, expect, rtol=1e-10, atol=1e-12)
+
+    def cell_mean(k):
+        ff = np.zeros(len(centres))
+        for i in range(k):
+            for j in range(k):
+                o = np.array([(2 * j + 1) / k - 1, 1 - (2 * i + 1) / k]) * np.array([1 / 8, 1 / 6])
+                pts = ground_points(cam, centres + o)
+                ff += np.array([direct_oracle.rectangle_form_factor(p[0], p[1], h, -half, half, -half, half)
+                                for p in pts]) / k ** 2
+        return ff[:, None] * np.array(albedo) * np.array(radiance)
+
+    two, four = cell_mean(2), cell_mean(4)
+    is_two = np.abs(img - two).max(1) <= 1e-10 * np.abs(two).max(1) + 1e-12
+    is_four = np.abs(img - four).max(1) <= 1e-10 * np.abs(four).max(1) + 1e-12
+    assert (is_two | is_four).all()
+    assert int(is_four.sum()) == 48 // 10 and not (is_two & is_four).any()
     once = torchvec.render(scene, mode="direct", refine=0).reshape(-1, 3).numpy()
-    assert np.abs(once - expect).max() > 1e-5  # refinement changed the image
+    assert np.abs(once - two).max() > 1e-5  # refinement changed the image
 
 
 def test_refinement_moves_a_penumbra_towards_the_supersampled_image():

@@ -57,7 +57,7 @@ from .pixel_groups import (
 )
 from .projection import project_scene
 from .shading import ggx_specular_integral, polygon_irradiance, roughness_from_alpha, shading_frame
-from .subpixel import curved_pixels, split_into_cells
+from .subpixel import FINE_SHARE, FINE_SUBDIVISION, SUBDIVISION, curved_pixels, split_into_cells
 
 __all__ = ["MAX_GROUPS", "REFINE", "SurfaceTable", "render_direct", "shade_members", "surface_table"]
 
@@ -243,11 +243,11 @@ def shade_members(
     return out
 
 
-def _shade_cells(table, verts, offsets, rows, pixel, face, oriented, camera, origin, width, height, num_pixels):
+def _shade_cells(table, verts, offsets, rows, pixel, face, oriented, camera, origin, width, height, num_pixels, k):
     """Reflected radiance ``[num_pixels, 3]`` of the pieces ``rows`` (in pixels ``pixel``,
-    of faces ``face``), each cut along its pixel's sub-grid and shaded per cell group."""
+    of faces ``face``), each cut along its pixel's ``k x k`` sub-grid and shaded per cell group."""
     vidx, off = ragged_rows(offsets, rows)
-    sub_v, sub_off, src, cell = split_into_cells(verts[vidx], off, pixel, width, height)
+    sub_v, sub_off, src, cell = split_into_cells(verts[vidx], off, pixel, width, height, k)
     out = torch.zeros(num_pixels, 3, dtype=torch.float64)
     if src.numel() == 0:
         return out
@@ -331,14 +331,19 @@ def render_direct(scene, *, tile: int = 16, split_penetrating: bool = True, refi
             color = color.index_add(0, e_pixel, contribution)
             if refine > 0.0:
                 image = color + (1.0 - cover).unsqueeze(1) * background
-                chosen = torch.zeros(num_pixels, dtype=torch.bool)
-                chosen[curved_pixels(image, width, height, refine)] = True
-                again = chosen[e_pixel].nonzero().squeeze(1)
-                if again.numel():
+                # Most curved first: the top tenth of the chosen pixels gets the finer grid.
+                ranked = curved_pixels(image, width, height, refine)
+                tier = torch.zeros(num_pixels, dtype=torch.int64)
+                tier[ranked] = 1
+                tier[ranked[: ranked.shape[0] // FINE_SHARE]] = 2
+                for level, k in ((1, SUBDIVISION), (2, FINE_SUBDIVISION)):
+                    again = (tier[e_pixel] == level).nonzero().squeeze(1)
+                    if again.numel() == 0:
+                        continue
                     # Their one-point-per-group share out, the sub-cells' in.
                     color = color.index_add(0, e_pixel[again], -contribution[again])
                     color = color + _shade_cells(table, verts, polys.offsets, rows[again], e_pixel[again],
-                                                 e_face[again], oriented, camera, origin, width, height, num_pixels)
+                                                 e_face[again], oriented, camera, origin, width, height, num_pixels, k)
 
     # The visible polygons tile each pixel, so the background's share is 1 - coverage.
     return color + (1.0 - cover).unsqueeze(1) * background

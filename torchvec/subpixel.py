@@ -21,10 +21,14 @@ import torch
 from .pixel_groups import ragged_rows
 from .shading.polygon_irradiance import _clip_ragged
 
-__all__ = ["SUBDIVISION", "curved_pixels", "split_into_cells"]
+__all__ = ["FINE_SHARE", "FINE_SUBDIVISION", "SUBDIVISION", "curved_pixels", "split_into_cells"]
 
 #: Sub-cells per pixel side.
 SUBDIVISION = 2
+#: ... and for the most curved ``1 / FINE_SHARE`` of the chosen pixels, where most of the
+#: remaining error sits.
+FINE_SUBDIVISION = 4
+FINE_SHARE = 10
 
 
 def curved_pixels(image: torch.Tensor, width: int, height: int, fraction: float) -> torch.Tensor:
