@@ -3,6 +3,7 @@
 // dragon run).
 #include "edge_lines.h"
 
+#include <algorithm>
 #include <cmath>
 #include <cstring>
 
@@ -53,7 +54,7 @@ void canonical_edge_lines(const double* tri, std::int64_t n, const std::vector<P
   const int k = int(window.size());
   canon.resize(std::size_t(3 * n));
   std::size_t cap = 16;
-  while (cap < std::size_t(6 * n)) cap <<= 1;  // load factor at most 1/2
+  while (cap < std::size_t(4 * n)) cap <<= 1;  // load factor at most 3/4 (a mesh: 3/8)
   // Slot: the hash's high 32 bits as a tag, then the id of the class's first edge + 1
   // (0 = empty). The key itself is re-read from the triangles on a tag match.
   std::vector<std::uint64_t> slots(cap, 0);
@@ -63,11 +64,22 @@ void canonical_edge_lines(const double* tri, std::int64_t n, const std::vector<P
     const int e = int(id % 3);
     return EdgeKey(v + 3 * e, v + 3 * ((e + 1) % 3));
   };
-  constexpr std::int64_t kAhead = 16;  // triangles: the table is read at random, fetch early
-  for (std::int64_t t = 0; t < n; ++t) {
-    if (t + kAhead < n) {
-      for (int e = 0; e < 3; ++e) __builtin_prefetch(&slots[std::size_t(key_of(3 * (t + kAhead) + e).hash()) & mask]);
+  // The table is read at random: hash a few triangles ahead and fetch their slots early,
+  // keeping the hashes (a ring of kAhead triangles) so each is computed once.
+  constexpr std::int64_t kAhead = 16;
+  std::uint64_t ahead[kAhead][3];
+  auto hash_ahead = [&](std::int64_t t) {
+    const double* v = tri + 9 * t;
+    for (int e = 0; e < 3; ++e) {
+      const std::uint64_t h = EdgeKey(v + 3 * e, v + 3 * ((e + 1) % 3)).hash();
+      ahead[t % kAhead][e] = h;
+      __builtin_prefetch(&slots[std::size_t(h) & mask]);
     }
+  };
+  for (std::int64_t t = 0; t < std::min(n, kAhead); ++t) hash_ahead(t);
+  for (std::int64_t t = 0; t < n; ++t) {
+    std::uint64_t hashes[3] = {ahead[t % kAhead][0], ahead[t % kAhead][1], ahead[t % kAhead][2]};
+    if (t + kAhead < n) hash_ahead(t + kAhead);
     const double* v = tri + 9 * t;
     for (int e = 0; e < 3; ++e) {
       const std::int64_t id = 3 * t + e;
@@ -89,7 +101,7 @@ void canonical_edge_lines(const double* tri, std::int64_t n, const std::vector<P
         }
       }
       const EdgeKey key(p, q);
-      const std::uint64_t h = key.hash();
+      const std::uint64_t h = hashes[e];
       const std::uint64_t tag = h >> 32;
       std::size_t s = std::size_t(h) & mask;
       for (;; s = (s + 1) & mask) {

@@ -4,6 +4,8 @@
 
 #include <algorithm>
 #include <climits>
+#include <cstdlib>
+#include <limits>
 #include <cstdint>
 #include <utility>
 
@@ -18,13 +20,110 @@ Box join(const Box& a, const Box& b) {
 }
 }  // namespace
 
-void Vbvh::reset(Ring window, double window_zmax) {
+void Vbvh::reset(Ring window, double window_zmax, int background_cells, int cover_cells) {
   nodes_.clear();
   polys_.clear();
   free_nodes_.clear();
   free_polys_.clear();
-  VisiblePolygon p{std::move(window), -1, kTreeRoot, window_zmax};
-  root_ = ~new_poly(std::move(p));
+  root_ = kNoRoot;
+  background_.reset(bounds(window), background_cells, cover_cells);
+  VisiblePolygon p{std::move(window), -1, -1, window_zmax};
+  place(new_poly(std::move(p)));
+}
+
+double Vbvh::zmax() const {
+  if (background_.size() > 0) return std::numeric_limits<double>::infinity();
+  if (root_ == kNoRoot) return -std::numeric_limits<double>::infinity();
+  return root_ < 0 ? polys_[~root_].zmax : std::max(nodes_[root_].zmax[0], nodes_[root_].zmax[1]);
+}
+
+void Vbvh::place(std::int32_t poly) {
+  if (polys_[poly].owner < 0) {
+    polys_[poly].node = kBackground;
+    background_.add(poly, polys_[poly].ring);
+  } else {
+    insert_leaf(poly);
+  }
+}
+
+void Vbvh::insert_leaf(std::int32_t poly) {
+  const VisiblePolygon& p = polys_[poly];
+  const Box b = bounds(p.ring);
+  if (root_ == kNoRoot) {
+    attach(-1, 0, ~poly, b, p.zmax);
+    return;
+  }
+  // Beside the covered leaf the last query met (a neighbour of the triangle being
+  // inserted, so of this piece), when there is one: a rebuild rebalances later. Else
+  // down from the root, each step into the child whose box grows least in area (ties:
+  // the smaller box), as in incremental BVH construction. The leaf and the new polygon
+  // become the two children of a new node there.
+  auto area = [](const Box& x) { return double(x.x1 - x.x0) * double(x.y1 - x.y0); };
+  std::int32_t parent = -1, slot = 0, ref = root_;
+  Box at;
+  double at_z;
+  const std::int32_t near = near_;
+  near_ = poly;  // the triangle's next piece goes beside this one
+  static const bool kUseNear = !getenv("TV_NONEAR");
+  if (kUseNear && near >= 0 && std::size_t(near) < polys_.size() && near != poly && polys_[near].node >= 0 &&
+      polys_[near].node != kBackground && polys_[near].node != kTreeRoot) {
+    location(near, parent, slot);
+    const VbvhNode& n = nodes_[parent];
+    at = Box{n.x0[slot], n.y0[slot], n.x1[slot], n.y1[slot]};
+    at_z = n.zmax[slot];
+    ref = ~near;
+  } else if (ref >= 0) {
+    at = node_box(ref, at_z);
+  } else {
+    at = bounds(polys_[~ref].ring);
+    at_z = polys_[~ref].zmax;
+  }
+  while (ref >= 0) {
+    const VbvhNode& n = nodes_[ref];
+    int best = 0;
+    double best_grow = 0.0, best_area = 0.0;
+    for (int k = 0; k < 2; ++k) {
+      const Box c{n.x0[k], n.y0[k], n.x1[k], n.y1[k]};
+      const double a = area(c), grow = area(join(c, b)) - a;
+      if (k == 0 || grow < best_grow || (grow == best_grow && a < best_area)) {
+        best = k;
+        best_grow = grow;
+        best_area = a;
+      }
+    }
+    at = Box{n.x0[best], n.y0[best], n.x1[best], n.y1[best]};
+    at_z = n.zmax[best];
+    parent = ref;
+    slot = best;
+    ref = n.child[best];
+  }
+  const std::int32_t id = new_node();
+  attach(id, 0, ref, at, at_z);
+  attach(id, 1, ~poly, b, p.zmax);
+  attach(parent, slot, id, join(at, b), std::max(at_z, p.zmax));
+  refit(parent);
+}
+
+void Vbvh::unhang(std::int32_t poly) {
+  if (polys_[poly].node == kBackground) {
+    background_.remove(poly);
+    return;
+  }
+  std::int32_t parent, slot;
+  location(poly, parent, slot);
+  if (parent < 0) {
+    root_ = kNoRoot;
+    return;
+  }
+  const VbvhNode& p = nodes_[parent];
+  const int s = 1 - slot;
+  const std::int32_t sibling = p.child[s];
+  const Box box{p.x0[s], p.y0[s], p.x1[s], p.y1[s]};
+  const double zmax = p.zmax[s];
+  const std::int32_t grand = p.parent, grand_slot = p.slot;
+  free_nodes_.push_back(parent);
+  attach(grand, grand_slot, sibling, box, zmax);
+  refit(grand);
 }
 
 std::int32_t Vbvh::new_node() {
@@ -64,6 +163,7 @@ void Vbvh::attach(std::int32_t parent, std::int32_t slot, std::int32_t ref, cons
     nodes_[ref].slot = slot;
   } else {
     polys_[~ref].node = parent < 0 ? kTreeRoot : parent;
+    background_.cover(box, zmax);
   }
 }
 
@@ -82,11 +182,16 @@ void Vbvh::location(std::int32_t poly, std::int32_t& parent, std::int32_t& slot)
 
 void Vbvh::query(const Box& box, double zmin, std::vector<std::int32_t>& polys) const {
   polys.clear();
+  // The uncovered window is behind everything: no depth bound applies to it.
+  const bool hidden = background_.query(box, zmin, polys);
+  near_ = -1;
+  if (root_ == kNoRoot || hidden) return;
   if (root_ < 0) {
     const VisiblePolygon& p = polys_[~root_];
     if (bounds(p.ring).overlaps(box) && !(p.zmax < zmin)) polys.push_back(~root_);
     return;
   }
+  const std::size_t first_covered = polys.size();
   // The stack holds nodes and polygons (as ~id), so polygons come out in depth-first
   // order, left before right.
   std::vector<std::int32_t>& stack = stack_;
@@ -105,6 +210,7 @@ void Vbvh::query(const Box& box, double zmin, std::vector<std::int32_t>& polys) 
       if (overlaps(n, k, box) && !(n.zmax[k] < zmin)) stack.push_back(n.child[k]);
     }
   }
+  if (polys.size() > first_covered) near_ = polys[first_covered];
 }
 
 std::int32_t Vbvh::build(std::vector<VisiblePolygon>& pieces, std::size_t lo, std::size_t hi,
@@ -130,6 +236,22 @@ std::int32_t Vbvh::build(std::vector<VisiblePolygon>& pieces, std::size_t lo, st
 }
 
 void Vbvh::replace(std::int32_t poly, std::vector<VisiblePolygon>& pieces, std::vector<std::int32_t>* made) {
+  bool all_covered = !pieces.empty();
+  for (const VisiblePolygon& p : pieces) all_covered &= p.owner >= 0;
+  if (polys_[poly].node == kBackground || !all_covered) {
+    // Pieces of the uncovered window: those a triangle now covers go into the tree, the
+    // rest into the background grid.
+    unhang(poly);
+    polys_[poly].node = -1;
+    polys_[poly].ring.clear();
+    free_polys_.push_back(poly);
+    for (VisiblePolygon& p : pieces) {
+      const std::int32_t id = new_poly(std::move(p));
+      if (made) made->push_back(id);
+      place(id);
+    }
+    return;
+  }
   std::int32_t parent, slot;
   location(poly, parent, slot);
   polys_[poly].node = -1;
@@ -143,35 +265,30 @@ void Vbvh::replace(std::int32_t poly, std::vector<VisiblePolygon>& pieces, std::
 }
 
 void Vbvh::set_leaf(std::int32_t poly, VisiblePolygon contents) {
+  if (polys_[poly].node == kBackground || contents.owner < 0) {
+    unhang(poly);
+    polys_[poly] = std::move(contents);
+    place(poly);
+    return;
+  }
   std::int32_t parent, slot;
   location(poly, parent, slot);
   contents.node = polys_[poly].node;
   polys_[poly] = std::move(contents);
-  if (parent < 0) return;
+  if (parent < 0) {
+    background_.cover(bounds(polys_[poly].ring), polys_[poly].zmax);
+    return;
+  }
   const VisiblePolygon& p = polys_[poly];
   attach(parent, slot, ~poly, bounds(p.ring), p.zmax);
   refit(parent);
 }
 
 void Vbvh::remove(std::int32_t poly) {
-  std::int32_t parent, slot;
-  location(poly, parent, slot);
+  unhang(poly);
   polys_[poly].node = -1;
   polys_[poly].ring.clear();
   free_polys_.push_back(poly);
-  if (parent < 0) {  // the root itself: cannot happen while another leaf holds the merge
-    root_ = 0;
-    return;
-  }
-  const VbvhNode& p = nodes_[parent];
-  const int s = 1 - slot;
-  const std::int32_t sibling = p.child[s];
-  const Box box{p.x0[s], p.y0[s], p.x1[s], p.y1[s]};
-  const double zmax = p.zmax[s];
-  const std::int32_t grand = p.parent, grand_slot = p.slot;
-  free_nodes_.push_back(parent);
-  attach(grand, grand_slot, sibling, box, zmax);
-  refit(grand);
 }
 
 void Vbvh::refit(std::int32_t id) {
@@ -196,12 +313,17 @@ void Vbvh::rebuild() {
   ids.reserve(std::size_t(leaf_count()));
   rebuild_boxes_.resize(polys_.size());
   for (std::size_t i = 0; i < polys_.size(); ++i) {
-    if (polys_[i].node < 0) continue;
+    if (polys_[i].node < 0 || polys_[i].node == kBackground) continue;
     ids.push_back(std::int32_t(i));
     rebuild_boxes_[i] = bounds(polys_[i].ring);
   }
   nodes_.clear();
   free_nodes_.clear();
+  background_.clear_cover();  // the attachments below cover the live polygons again
+  if (ids.empty()) {
+    root_ = kNoRoot;
+    return;
+  }
   Box box;
   double zmax;
   const std::int32_t ref = build_balanced(ids, 0, ids.size(), box, zmax);
@@ -245,7 +367,7 @@ std::int32_t Vbvh::build_balanced(std::vector<std::int32_t>& ids, std::size_t lo
 
 int Vbvh::depth(std::int32_t poly) const {
   const std::int32_t node = polys_[poly].node;
-  if (node == kTreeRoot) return 0;
+  if (node == kTreeRoot || node == kBackground) return 0;
   int d = 1;
   for (std::int32_t n = nodes_[node].parent; n >= 0; n = nodes_[n].parent) ++d;
   return d;

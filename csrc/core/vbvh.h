@@ -6,6 +6,10 @@
 // depth is hidden in the whole subtree, so occluded triangles are rejected near the root
 // instead of being clipped against every leaf they overlap.
 //
+// The uncovered window (owner -1) is not in the tree but in a BackgroundGrid (see there
+// why): the tree holds the covered polygons, whose depth bounds prune, and a query asks
+// both. A polygon's `node` says where it is: an internal node, kTreeRoot, kBackground.
+//
 // Layout: an internal node holds both children's boxes and depth bounds (one cache line),
 // and a leaf is not a node but a polygon referenced from its parent. A query then loads
 // only the nodes it descends into, not every child it rejects: the traversal is bound by
@@ -17,6 +21,7 @@
 #include <cstdint>
 #include <vector>
 
+#include "background_grid.h"
 #include "convex_polygon.h"
 
 namespace tv {
@@ -24,7 +29,8 @@ namespace tv {
 struct VisiblePolygon {
   Ring ring;
   std::int32_t owner;  // front-most input triangle, -1 for the uncovered window
-  std::int32_t node;   // internal node holding it, Vbvh::kTreeRoot when it is the whole tree, -1 once removed
+  std::int32_t node;   // internal node holding it, Vbvh::kTreeRoot when it is the whole tree,
+                       // Vbvh::kBackground when the background grid holds it, -1 once removed
   double zmax;         // farthest depth of the owner's plane over the ring
 };
 
@@ -41,8 +47,10 @@ struct alignas(64) VbvhNode {
 class Vbvh {
  public:
   static constexpr std::int32_t kTreeRoot = INT32_MAX;
+  static constexpr std::int32_t kBackground = INT32_MAX - 1;
 
-  void reset(Ring window, double window_zmax);
+  // `background_cells`: cells per side of the background grid (more for bigger beams).
+  void reset(Ring window, double window_zmax, int background_cells, int cover_cells);
 
   // Polygons whose box overlaps `box` and whose visible depth may be behind `zmin`.
   void query(const Box& box, double zmin, std::vector<std::int32_t>& polys) const;
@@ -52,22 +60,23 @@ class Vbvh {
   void replace(std::int32_t poly, std::vector<VisiblePolygon>& pieces, std::vector<std::int32_t>* made);
   // Remove a polygon; its sibling takes the parent's place.
   void remove(std::int32_t poly);
-  // Distance from the root (for the merge heuristic: keep the leaf closest to the root).
+  // Distance from the root (for the merge heuristic: keep the leaf closest to the root);
+  // 0 for the uncovered window's polygons.
   int depth(std::int32_t poly) const;
   // Give polygon `poly` new contents in the same place, and refit the boxes above it.
   void set_leaf(std::int32_t poly, VisiblePolygon contents);
-  // Rebuild a balanced tree over the current leaves (median splits). Splits and merges
+  // Rebuild a balanced tree over the current covered leaves (median splits). Splits and merges
   // only ever replace leaves in place, so the tree deepens where the image is busy; a
   // rebuild whenever the leaf count has doubled keeps queries logarithmic at an
   // amortised O(log n) per insertion.
   void rebuild();
   std::int64_t leaf_count() const { return std::int64_t(polys_.size() - free_polys_.size()); }
+  // Leaves in the tree: the covered polygons.
+  std::int64_t tree_leaf_count() const { return leaf_count() - background_.size(); }
 
   // Farthest visible depth over the whole window (the root's depth bound): a triangle
   // whose nearest point is behind it is hidden everywhere.
-  double zmax() const {
-    return root_ < 0 ? polys_[~root_].zmax : std::max(nodes_[root_].zmax[0], nodes_[root_].zmax[1]);
-  }
+  double zmax() const;
   VisiblePolygon& poly(std::int32_t id) { return polys_[id]; }
   const std::vector<VisiblePolygon>& polygons() const { return polys_; }
   bool alive(std::int32_t poly) const { return polys_[poly].node >= 0; }
@@ -84,14 +93,24 @@ class Vbvh {
   std::int32_t build_balanced(std::vector<std::int32_t>& ids, std::size_t lo, std::size_t hi, Box& box, double& zmax);
   std::int32_t build(std::vector<VisiblePolygon>& pieces, std::size_t lo, std::size_t hi, std::vector<std::int32_t>* made,
                      Box& box, double& zmax);
+  // Hang polygon `poly` (covered) in the tree, beside the leaf whose box it enlarges least.
+  void insert_leaf(std::int32_t poly);
+  // Put polygon `poly` where its owner says: the tree, or the background grid.
+  void place(std::int32_t poly);
+  // Take polygon `poly` out of the background grid or the tree (its sibling takes the
+  // parent's place), leaving the polygon itself alone.
+  void unhang(std::int32_t poly);
   // Where polygon `poly` hangs: its parent (-1 for the root) and slot.
   void location(std::int32_t poly, std::int32_t& parent, std::int32_t& slot) const;
 
   std::vector<VbvhNode> nodes_;
   std::vector<VisiblePolygon> polys_;
   std::vector<std::int32_t> free_nodes_, free_polys_;
-  std::int32_t root_ = 0;  // a node, or ~polygon
+  static constexpr std::int32_t kNoRoot = INT32_MIN;  // an empty tree
+  std::int32_t root_ = kNoRoot;  // a node, ~polygon, or kNoRoot
+  BackgroundGrid background_;
   mutable std::vector<std::int32_t> stack_;
+  mutable std::int32_t near_ = -1;  // a covered leaf the last query met, or -1
   std::vector<Box> rebuild_boxes_;
 };
 

@@ -1,0 +1,142 @@
+// Binning of the uncovered window's polygons: each is listed in every cell its polygon
+// (grown by a margin) touches, found row by row from where its edges cross the rows.
+#include "background_grid.h"
+
+#include <algorithm>
+#include <cmath>
+
+namespace tv {
+
+void BackgroundGrid::Cells::set(const Box& a, int cells) {
+  area = a;
+  n = std::max(cells, 1);
+  w = std::max<i64>(1, (a.x1 - a.x0 + n - 1) / n);
+  h = std::max<i64>(1, (a.y1 - a.y0 + n - 1) / n);
+}
+
+int BackgroundGrid::Cells::column(i64 x) const {
+  return x < area.x0 ? 0 : int(std::min<i64>((x - area.x0) / w, n - 1));
+}
+
+int BackgroundGrid::Cells::row(i64 y) const {
+  return y < area.y0 ? 0 : int(std::min<i64>((y - area.y0) / h, n - 1));
+}
+
+void BackgroundGrid::reset(const Box& area, int cells, int cover_cells) {
+  grid_.set(area, cells);
+  cover_grid_.set(area, cover_cells);
+  const std::size_t m = std::size_t(grid_.n) * grid_.n;
+  // Keep the lists' storage: one engine serves many beams in turn.
+  if (lists_.size() > m) lists_.resize(m);
+  for (auto& l : lists_) l.clear();
+  lists_.resize(m);
+  cover_.assign(std::size_t(cover_grid_.n) * cover_grid_.n, -INFINITY);
+  count_ = 0;
+}
+
+template <class F>
+void BackgroundGrid::for_each_cell(const Ring& ring, F&& f) const {
+  const Box b = bounds(ring);
+  const Cells& g = grid_;
+  const int r0 = g.row(b.y0 - kMargin), r1 = g.row(b.y1 + kMargin);
+  const int c0 = g.column(b.x0 - kMargin), c1 = g.column(b.x1 + kMargin);
+  if (r0 == r1 || c0 == c1) {  // one row or column: the box's cells are the ring's
+    for (int r = r0; r <= r1; ++r)
+      for (int c = c0; c <= c1; ++c) f(r * g.n + c);
+    return;
+  }
+  const std::size_t n = ring.size();
+  for (int r = r0; r <= r1; ++r) {
+    // The ring's extent in x within the row's band (grown by the margin): its vertices
+    // inside the band and its edges' crossings of the band's two sides. Doubles are
+    // exact enough: a few units off only shifts the extent within its margin.
+    const double ylo = double(g.area.y0 + i64(r) * g.h - kMargin);
+    const double yhi = double(g.area.y0 + i64(r + 1) * g.h + kMargin);
+    double xlo = INFINITY, xhi = -INFINITY;
+    for (std::size_t i = 0; i < n; ++i) {
+      const Point& p = ring[i].p;
+      const Point& q = ring[i + 1 == n ? 0 : i + 1].p;
+      const double py = double(p.y), qy = double(q.y);
+      if (py >= ylo && py <= yhi) {
+        xlo = std::min(xlo, double(p.x));
+        xhi = std::max(xhi, double(p.x));
+      }
+      for (const double yy : {ylo, yhi}) {
+        if ((py < yy) != (qy < yy)) {
+          const double x = double(p.x) + double(q.x - p.x) * ((yy - py) / (qy - py));
+          xlo = std::min(xlo, x);
+          xhi = std::max(xhi, x);
+        }
+      }
+    }
+    if (!(xlo <= xhi)) continue;
+    const int a = std::max(c0, g.column(i64(std::floor(xlo)) - kMargin - 1));
+    const int e = std::min(c1, g.column(i64(std::ceil(xhi)) + kMargin + 1));
+    for (int c = a; c <= e; ++c) f(r * g.n + c);
+  }
+}
+
+void BackgroundGrid::add(std::int32_t id, const Ring& ring) {
+  if (std::size_t(id) >= boxes_.size()) {
+    boxes_.resize(std::size_t(id) + 1);
+    generation_.resize(std::size_t(id) + 1, 0);
+    seen_.resize(std::size_t(id) + 1, 0);
+  }
+  boxes_[id] = bounds(ring);
+  seen_[id] = 0;
+  const Entry e{id, ++generation_[id]};
+  for_each_cell(ring, [&](int cell) { lists_[cell].push_back(e); });
+  ++count_;
+}
+
+void BackgroundGrid::remove(std::int32_t id) {
+  ++generation_[id];
+  --count_;
+}
+
+void BackgroundGrid::cover(const Box& box, double zmax) {
+  const Cells& g = cover_grid_;
+  const int r0 = g.row(box.y0 - kMargin), r1 = g.row(box.y1 + kMargin);
+  const int c0 = g.column(box.x0 - kMargin), c1 = g.column(box.x1 + kMargin);
+  for (int r = r0; r <= r1; ++r) {
+    for (int c = c0; c <= c1; ++c) {
+      double& z = cover_[std::size_t(r) * g.n + c];
+      z = std::max(z, zmax);
+    }
+  }
+}
+
+void BackgroundGrid::clear_cover() { std::fill(cover_.begin(), cover_.end(), -INFINITY); }
+
+bool BackgroundGrid::query(const Box& box, double zmin, std::vector<std::int32_t>& out) const {
+  if (++epoch_ == 0) {  // wrapped: forget every earlier query
+    std::fill(seen_.begin(), seen_.end(), 0);
+    epoch_ = 1;
+  }
+  const Cells& g = grid_;
+  const int r0 = g.row(box.y0 - kMargin), r1 = g.row(box.y1 + kMargin);
+  const int c0 = g.column(box.x0 - kMargin), c1 = g.column(box.x1 + kMargin);
+  for (int r = r0; r <= r1; ++r) {
+    for (int c = c0; c <= c1; ++c) {
+      std::vector<Entry>& l = lists_[std::size_t(r) * g.n + c];
+      std::size_t keep = 0;
+      for (const Entry e : l) {
+        if (generation_[e.id] != e.generation) continue;  // removed since: drop it
+        l[keep++] = e;
+        if (seen_[e.id] == epoch_) continue;
+        seen_[e.id] = epoch_;
+        if (boxes_[e.id].overlaps(box)) out.push_back(e.id);
+      }
+      l.resize(keep);
+    }
+  }
+  const Cells& h = cover_grid_;
+  const int s0 = h.row(box.y0 - kMargin), s1 = h.row(box.y1 + kMargin);
+  const int d0 = h.column(box.x0 - kMargin), d1 = h.column(box.x1 + kMargin);
+  for (int r = s0; r <= s1; ++r)
+    for (int c = d0; c <= d1; ++c)
+      if (!(cover_[std::size_t(r) * h.n + c] < zmin)) return false;
+  return true;
+}
+
+}  // namespace tv

@@ -1,0 +1,78 @@
+// The uncovered window's polygons, binned on a uniform grid by the cells they touch, and
+// a conservative depth bound per cell of the covered polygons.
+//
+// Why not in the Visibility BVH with the rest: the uncovered window is behind everything,
+// so no depth bound prunes it, and its pieces are long slivers (each cut by a triangle
+// edge runs across the whole piece it cuts) whose boxes are far larger than they are.
+// In the BVH every subtree holding one had an infinite depth bound and a box inflated by
+// it: at 1.6M triangles a query visited 213 nodes, 211 of them for such subtrees, to find
+// 8 slivers' boxes of which one met the triangle. Here a sliver is listed only in the
+// cells its polygon touches, so a query reads the few cells under the triangle.
+//
+// A query returns exactly the polygons whose box overlaps the query box, among those
+// that come within `kMargin` grid units of it. The others are farther than the rounding
+// of any cut (a grid unit or two) from the triangle, so the engine would find them
+// disjoint from it and leave them unchanged: skipping them changes nothing.
+//
+// The per-cell bound (the farthest depth of any covered polygon whose box, grown by the
+// margin, meets the cell; it only grows until reset) tells the caller when a triangle
+// behind it, over cells without uncovered window, is hidden and needs no tree query.
+#pragma once
+
+#include <cstdint>
+#include <vector>
+
+#include "convex_polygon.h"
+
+namespace tv {
+
+class BackgroundGrid {
+ public:
+  // Cells over `area` (which holds every polygon and query box): `cells` per side for
+  // the lists, `cover_cells` per side for the depth bound.
+  void reset(const Box& area, int cells, int cover_cells);
+  void add(std::int32_t id, const Ring& ring);
+  void remove(std::int32_t id);
+  // Appends the polygons whose box overlaps `box` (touching is not overlapping). Returns
+  // true when the cells under `box` hold no uncovered window and their covered polygons'
+  // bound is in front of `zmin`: then no covered polygon with a box overlapping `box`
+  // reaches back to `zmin`.
+  bool query(const Box& box, double zmin, std::vector<std::int32_t>& out) const;
+  // A covered polygon with this box and farthest depth is (or was) in the tree.
+  void cover(const Box& box, double zmax);
+  // Forget the covered polygons' bounds (before covering the live ones again).
+  void clear_cover();
+  std::int64_t size() const { return count_; }
+
+ private:
+  static constexpr i64 kMargin = 16;
+  struct Entry {
+    std::int32_t id;
+    std::uint32_t generation;  // stale once the polygon's generation moves on
+  };
+  // A square grid of n x n cells over `area`; coordinates outside clamp to the border.
+  struct Cells {
+    Box area{0, 0, 0, 0};
+    int n = 1;
+    i64 w = 1, h = 1;
+    void set(const Box& a, int cells);
+    int column(i64 x) const;
+    int row(i64 y) const;
+  };
+  // Calls f(cell) for every list cell the ring, grown by kMargin, touches (a superset).
+  template <class F>
+  void for_each_cell(const Ring& ring, F&& f) const;
+
+  Cells grid_, cover_grid_;
+  // [row * cells + column] -> polygon entries. Removal only bumps the polygon's
+  // generation; queries drop the stale entries of the cells they read.
+  mutable std::vector<std::vector<Entry>> lists_;
+  std::vector<double> cover_;                // [cover cell]
+  std::vector<Box> boxes_;                   // by polygon id
+  std::vector<std::uint32_t> generation_;    // by polygon id
+  mutable std::vector<std::uint32_t> seen_;  // by polygon id: last query that met it (scratch)
+  mutable std::uint32_t epoch_ = 0;
+  std::int64_t count_ = 0;
+};
+
+}  // namespace tv
