@@ -340,7 +340,9 @@ void Vectorizer::insert_all() {
       const std::int64_t next = index(i + kAhead);
       __builtin_prefetch(tri_ + 9 * next);
       __builtin_prefetch(tri_ + 9 * next + 8);
-      __builtin_prefetch(&planes_[std::size_t(next)]);
+      // A plane is 40 bytes: it may straddle two cache lines.
+      __builtin_prefetch(&planes_[std::size_t(next)].a);
+      __builtin_prefetch(&planes_[std::size_t(next)].hi);
       __builtin_prefetch(labels_ + next);
       __builtin_prefetch(&canon_[std::size_t(3 * next)]);
     }
