@@ -15,8 +15,10 @@
 // disjoint from it and leave them unchanged: skipping them changes nothing.
 //
 // The per-cell bound (the farthest depth of any covered polygon whose box, grown by the
-// margin, meets the cell; it only grows until reset) tells the caller when a triangle
-// behind it, over cells without uncovered window, is hidden and needs no tree query.
+// margin, meets the cell; it only grows until cleared) tells the caller when no covered
+// polygon near a triangle reaches behind its nearest depth: then the tree, which holds
+// only covered polygons, has nothing to return, and is not asked. Two thirds of the
+// dragon's triangles are hidden, and are rejected so from a few cells.
 #pragma once
 
 #include <cstdint>
@@ -34,9 +36,8 @@ class BackgroundGrid {
   void add(std::int32_t id, const Ring& ring);
   void remove(std::int32_t id);
   // Appends the polygons whose box overlaps `box` (touching is not overlapping). Returns
-  // true when the cells under `box` hold no uncovered window and their covered polygons'
-  // bound is in front of `zmin`: then no covered polygon with a box overlapping `box`
-  // reaches back to `zmin`.
+  // true when the bound of the cells under `box` is in front of `zmin`: then no covered
+  // polygon whose box overlaps `box` reaches back to `zmin`.
   bool query(const Box& box, double zmin, std::vector<std::int32_t>& out) const;
   // A covered polygon with this box and farthest depth is (or was) in the tree.
   void cover(const Box& box, double zmax);

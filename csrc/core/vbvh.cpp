@@ -64,8 +64,7 @@ void Vbvh::insert_leaf(std::int32_t poly) {
   double at_z;
   const std::int32_t near = near_;
   near_ = poly;  // the triangle's next piece goes beside this one
-  static const bool kUseNear = !getenv("TV_NONEAR");
-  if (kUseNear && near >= 0 && std::size_t(near) < polys_.size() && near != poly && polys_[near].node >= 0 &&
+  if (near >= 0 && std::size_t(near) < polys_.size() && near != poly && polys_[near].node >= 0 &&
       polys_[near].node != kBackground && polys_[near].node != kTreeRoot) {
     location(near, parent, slot);
     const VbvhNode& n = nodes_[parent];
@@ -100,6 +99,7 @@ void Vbvh::insert_leaf(std::int32_t poly) {
   const std::int32_t id = new_node();
   attach(id, 0, ref, at, at_z);
   attach(id, 1, ~poly, b, p.zmax);
+  nodes_[id].height = std::int16_t(1 + height(ref));
   attach(parent, slot, id, join(at, b), std::max(at_z, p.zmax));
   refit(parent);
 }
@@ -160,7 +160,7 @@ void Vbvh::attach(std::int32_t parent, std::int32_t slot, std::int32_t ref, cons
   }
   if (ref >= 0) {
     nodes_[ref].parent = parent;
-    nodes_[ref].slot = slot;
+    nodes_[ref].slot = std::int16_t(slot);
   } else {
     polys_[~ref].node = parent < 0 ? kTreeRoot : parent;
     background_.cover(box, zmax);
@@ -230,6 +230,7 @@ std::int32_t Vbvh::build(std::vector<VisiblePolygon>& pieces, std::size_t lo, st
   const std::int32_t r = build(pieces, mid, hi, made, br, zr);
   attach(id, 0, l, bl, zl);
   attach(id, 1, r, br, zr);
+  nodes_[id].height = std::int16_t(1 + std::max(height(l), height(r)));
   box = join(bl, br);
   zmax = std::max(zl, zr);
   return id;
@@ -292,20 +293,56 @@ void Vbvh::remove(std::int32_t poly) {
 }
 
 void Vbvh::refit(std::int32_t id) {
-  // Stop where a box and depth bound come out unchanged: nothing above can change.
+  // Stop where a box, depth bound and height come out unchanged: nothing above changes.
   while (id >= 0) {
-    const VbvhNode& n = nodes_[id];
+    // Splits and merges replace leaves in place, so the tree deepens where the image is
+    // busy; rotations keep every node's children within one level of each other.
+    for (int k = 0; k < 8 && std::abs(height(nodes_[id].child[0]) - height(nodes_[id].child[1])) > 1; ++k) rotate(id);
+    VbvhNode& n = nodes_[id];
+    const std::int16_t h = std::int16_t(1 + std::max(height(n.child[0]), height(n.child[1])));
+    const bool same_height = n.height == h;
+    n.height = h;
     const std::int32_t parent = n.parent;
     if (parent < 0) return;
     double zmax;
     const Box b = node_box(id, zmax);
     VbvhNode& p = nodes_[parent];
     const int s = n.slot;
-    if (p.x0[s] == b.x0 && p.y0[s] == b.y0 && p.x1[s] == b.x1 && p.y1[s] == b.y1 && p.zmax[s] == zmax) return;
+    if (same_height && p.x0[s] == b.x0 && p.y0[s] == b.y0 && p.x1[s] == b.x1 && p.y1[s] == b.y1 && p.zmax[s] == zmax)
+      return;
     p.x0[s] = std::int32_t(b.x0), p.y0[s] = std::int32_t(b.y0), p.x1[s] = std::int32_t(b.x1), p.y1[s] = std::int32_t(b.y1);
     p.zmax[s] = zmax;
     id = parent;
   }
+}
+
+void Vbvh::rotate(std::int32_t a) {
+  VbvhNode& A = nodes_[a];
+  const int sb = height(A.child[0]) > height(A.child[1]) ? 0 : 1, sc = 1 - sb;
+  const std::int32_t b = A.child[sb];
+  const VbvhNode& B = nodes_[b];
+  const Box box_c{A.x0[sc], A.y0[sc], A.x1[sc], A.y1[sc]};
+  const double z_c = A.zmax[sc];
+  const std::int32_t ref_c = A.child[sc];
+  // B keeps up its taller child (d); the other (e) pairs with C. Between two equally
+  // tall ones, the one whose box joins C's into the smaller box pairs with it.
+  const int h0 = height(B.child[0]), h1 = height(B.child[1]);
+  int kd = h0 > h1 ? 0 : 1;
+  if (h0 == h1) {
+    auto area = [](const Box& x) { return double(x.x1 - x.x0) * double(x.y1 - x.y0); };
+    const Box j0 = join(Box{B.x0[0], B.y0[0], B.x1[0], B.y1[0]}, box_c);
+    const Box j1 = join(Box{B.x0[1], B.y0[1], B.x1[1], B.y1[1]}, box_c);
+    kd = area(j0) <= area(j1) ? 1 : 0;
+  }
+  const int ke = 1 - kd;
+  const Box box_d{B.x0[kd], B.y0[kd], B.x1[kd], B.y1[kd]}, box_e{B.x0[ke], B.y0[ke], B.x1[ke], B.y1[ke]};
+  const double z_d = B.zmax[kd], z_e = B.zmax[ke];
+  const std::int32_t ref_d = B.child[kd], ref_e = B.child[ke];
+  attach(b, 0, ref_e, box_e, z_e);
+  attach(b, 1, ref_c, box_c, z_c);
+  nodes_[b].height = std::int16_t(1 + std::max(height(ref_e), height(ref_c)));
+  attach(a, sb, ref_d, box_d, z_d);
+  attach(a, sc, b, join(box_e, box_c), std::max(z_e, z_c));
 }
 
 void Vbvh::rebuild() {
@@ -360,17 +397,10 @@ std::int32_t Vbvh::build_balanced(std::vector<std::int32_t>& ids, std::size_t lo
   const std::int32_t r = build_balanced(ids, mid, hi, br, zr);
   attach(id, 0, l, bl, zl);
   attach(id, 1, r, br, zr);
+  nodes_[id].height = std::int16_t(1 + std::max(height(l), height(r)));
   box = join(bl, br);
   zmax = std::max(zl, zr);
   return id;
-}
-
-int Vbvh::depth(std::int32_t poly) const {
-  const std::int32_t node = polys_[poly].node;
-  if (node == kTreeRoot || node == kBackground) return 0;
-  int d = 1;
-  for (std::int32_t n = nodes_[node].parent; n >= 0; n = nodes_[n].parent) ++d;
-  return d;
 }
 
 }  // namespace tv

@@ -64,13 +64,12 @@ void Vectorizer::reset(const double* window, int num_corners, const double* tria
 
   Ring win(k_);
   for (int w = 0; w < k_; ++w) win[w] = Vertex{window_[w], std::int32_t(3 * n_ + w), window_line(w)};
-  // About 16 triangles per background cell: the grid's cost per beam stays small next
-  // to the beam's, and a big beam's queries read a few short lists.
-  static const double kPer = getenv("TV_PER") ? atof(getenv("TV_PER")) : 16.0;
-  static const double kMaxC = getenv("TV_MAXC") ? atof(getenv("TV_MAXC")) : 256.0;
-  const int cells = int(std::clamp<double>(std::sqrt(double(n_) / kPer), 1.0, kMaxC));
-  static const double kCF = getenv("TV_CF") ? atof(getenv("TV_CF")) : 1.0;
-  tree_.reset(std::move(win), kInf, cells, int(std::min(1024.0, cells * kCF)));
+  // About 32 triangles per background cell (measured on the dragon from 25k to 1.6M
+  // triangles; 16 and 64 within a few per cent): a beam's grid costs little next to the
+  // beam, and a big beam's queries read a few short lists. The depth bound's cells are
+  // twice as fine: it is one number per cell, and finer bounds skip more tree queries.
+  const int cells = int(std::clamp(std::sqrt(double(n_) / 32.0), 1.0, 256.0));
+  tree_.reset(std::move(win), kInf, cells, 2 * cells);
   leaves_at_rebuild_ = 1;
 }
 
@@ -351,9 +350,8 @@ void Vectorizer::insert_all() {
 }
 
 void Vectorizer::maybe_rebuild() {
-  static const double kGrow = getenv("TV_GROW") ? atof(getenv("TV_GROW")) : 2.0;
   const std::int64_t leaves = tree_.tree_leaf_count();
-  if (leaves >= 64 && double(leaves) > kGrow * double(leaves_at_rebuild_)) {
+  if (leaves >= 64 && leaves > 2 * leaves_at_rebuild_) {
     tree_.rebuild();
     leaves_at_rebuild_ = leaves;
   }
@@ -568,16 +566,11 @@ void Vectorizer::insert(std::int64_t t64) {
   }
   const i128 slack = 4 * i128(visible.size() + 1) * (perimeter + 1);
   if (visible_area + slack < twice_area(tri)) return;
-  std::int32_t keep = visible[0];
-  static const bool kKeep0 = getenv("TV_KEEP0");
-  int best = kKeep0 ? 0 : tree_.depth(keep);
-  for (std::size_t k = 1; k < visible.size() && !kKeep0; ++k) {
-    const int dk = tree_.depth(visible[k]);
-    if (dk < best) {
-      best = dk;
-      keep = visible[k];
-    }
-  }
+  // The paper keeps the piece closest to the root. The tree is kept balanced (Vbvh
+  // rotates), so the pieces' depths differ little, and finding them walked a dozen
+  // parent links per triangle, in cache misses, for no measurable gain in the queries
+  // (nodes visited per query: 32.6 either way at 400k triangles): keep the first.
+  const std::int32_t keep = visible[0];
   for (const std::int32_t leaf : visible) {
     if (leaf != keep) tree_.remove(leaf);
   }
