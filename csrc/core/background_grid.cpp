@@ -116,6 +116,7 @@ bool BackgroundGrid::query(const Box& box, double zmin, std::vector<std::int32_t
   const Cells& g = grid_;
   const int r0 = g.row(box.y0 - kMargin), r1 = g.row(box.y1 + kMargin);
   const int c0 = g.column(box.x0 - kMargin), c1 = g.column(box.x1 + kMargin);
+  const bool one_cell = r0 == r1 && c0 == c1;  // then no polygon is met twice
   for (int r = r0; r <= r1; ++r) {
     for (int c = c0; c <= c1; ++c) {
       std::vector<Entry>& l = lists_[std::size_t(r) * g.n + c];
@@ -123,8 +124,10 @@ bool BackgroundGrid::query(const Box& box, double zmin, std::vector<std::int32_t
       for (const Entry e : l) {
         if (generation_[e.id] != e.generation) continue;  // removed since: drop it
         l[keep++] = e;
-        if (seen_[e.id] == epoch_) continue;
-        seen_[e.id] = epoch_;
+        if (!one_cell) {
+          if (seen_[e.id] == epoch_) continue;
+          seen_[e.id] = epoch_;
+        }
         if (boxes_[e.id].overlaps(box)) out.push_back(e.id);
       }
       l.resize(keep);

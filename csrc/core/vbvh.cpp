@@ -49,6 +49,7 @@ void Vbvh::place(std::int32_t poly) {
 void Vbvh::insert_leaf(std::int32_t poly) {
   const VisiblePolygon& p = polys_[poly];
   const Box b = bounds(p.ring);
+  background_.cover(b, p.zmax);
   if (root_ == kNoRoot) {
     attach(-1, 0, ~poly, b, p.zmax);
     return;
@@ -163,7 +164,6 @@ void Vbvh::attach(std::int32_t parent, std::int32_t slot, std::int32_t ref, cons
     nodes_[ref].slot = std::int16_t(slot);
   } else {
     polys_[~ref].node = parent < 0 ? kTreeRoot : parent;
-    background_.cover(box, zmax);
   }
 }
 
@@ -218,6 +218,7 @@ std::int32_t Vbvh::build(std::vector<VisiblePolygon>& pieces, std::size_t lo, st
   if (hi - lo == 1) {
     box = bounds(pieces[lo].ring);
     zmax = pieces[lo].zmax;
+    background_.cover(box, zmax);
     const std::int32_t id = new_poly(std::move(pieces[lo]));
     if (made) made->push_back(id);
     return ~id;
@@ -276,12 +277,11 @@ void Vbvh::set_leaf(std::int32_t poly, VisiblePolygon contents) {
   location(poly, parent, slot);
   contents.node = polys_[poly].node;
   polys_[poly] = std::move(contents);
-  if (parent < 0) {
-    background_.cover(bounds(polys_[poly].ring), polys_[poly].zmax);
-    return;
-  }
   const VisiblePolygon& p = polys_[poly];
-  attach(parent, slot, ~poly, bounds(p.ring), p.zmax);
+  const Box b = bounds(p.ring);
+  background_.cover(b, p.zmax);
+  if (parent < 0) return;
+  attach(parent, slot, ~poly, b, p.zmax);
   refit(parent);
 }
 
@@ -356,7 +356,7 @@ void Vbvh::rebuild() {
   }
   nodes_.clear();
   free_nodes_.clear();
-  background_.clear_cover();  // the attachments below cover the live polygons again
+  background_.clear_cover();  // build_balanced covers the live polygons again
   if (ids.empty()) {
     root_ = kNoRoot;
     return;
@@ -372,6 +372,7 @@ std::int32_t Vbvh::build_balanced(std::vector<std::int32_t>& ids, std::size_t lo
   if (hi - lo == 1) {
     box = rebuild_boxes_[ids[lo]];
     zmax = polys_[ids[lo]].zmax;
+    background_.cover(box, zmax);
     return ~ids[lo];
   }
   // Split at the median centre along the longer axis of the centres' extent.
