@@ -26,7 +26,8 @@ void Vbvh::reset(Ring window, double window_zmax, int background_cells, int cove
   free_nodes_.clear();
   free_polys_.clear();
   root_ = kNoRoot;
-  background_.reset(bounds(window), background_cells, cover_cells);
+  background_in_tree_ = background_cells == 0;
+  background_.reset(bounds(window), std::max(background_cells, 1), cover_cells);
   VisiblePolygon p{std::move(window), -1, -1, window_zmax};
   place(new_poly(std::move(p)));
 }
@@ -38,7 +39,7 @@ double Vbvh::zmax() const {
 }
 
 void Vbvh::place(std::int32_t poly) {
-  if (polys_[poly].owner < 0) {
+  if (polys_[poly].owner < 0 && !background_in_tree_) {
     polys_[poly].node = kBackground;
     background_.add(poly, polys_[poly].ring);
   } else {
@@ -49,7 +50,7 @@ void Vbvh::place(std::int32_t poly) {
 void Vbvh::insert_leaf(std::int32_t poly) {
   const VisiblePolygon& p = polys_[poly];
   const Box b = bounds(p.ring);
-  background_.cover(b, p.zmax);
+  cover(b, p.zmax);
   if (root_ == kNoRoot) {
     attach(-1, 0, ~poly, b, p.zmax);
     return;
@@ -100,7 +101,6 @@ void Vbvh::insert_leaf(std::int32_t poly) {
   const std::int32_t id = new_node();
   attach(id, 0, ref, at, at_z);
   attach(id, 1, ~poly, b, p.zmax);
-  nodes_[id].height = std::int16_t(1 + height(ref));
   attach(parent, slot, id, join(at, b), std::max(at_z, p.zmax));
   refit(parent);
 }
@@ -158,6 +158,7 @@ void Vbvh::attach(std::int32_t parent, std::int32_t slot, std::int32_t ref, cons
     n.x0[slot] = std::int32_t(box.x0), n.y0[slot] = std::int32_t(box.y0);
     n.x1[slot] = std::int32_t(box.x1), n.y1[slot] = std::int32_t(box.y1);
     n.zmax[slot] = zmax;
+    n.height[slot] = std::int8_t(height(ref));
   }
   if (ref >= 0) {
     nodes_[ref].parent = parent;
@@ -183,7 +184,7 @@ void Vbvh::location(std::int32_t poly, std::int32_t& parent, std::int32_t& slot)
 void Vbvh::query(const Box& box, double zmin, std::vector<std::int32_t>& polys) const {
   polys.clear();
   // The uncovered window is behind everything: no depth bound applies to it.
-  const bool hidden = background_.query(box, zmin, polys);
+  const bool hidden = !background_in_tree_ && background_.query(box, zmin, polys);
   near_ = -1;
   if (root_ == kNoRoot || hidden) return;
   if (root_ < 0) {
@@ -218,7 +219,7 @@ std::int32_t Vbvh::build(std::vector<VisiblePolygon>& pieces, std::size_t lo, st
   if (hi - lo == 1) {
     box = bounds(pieces[lo].ring);
     zmax = pieces[lo].zmax;
-    background_.cover(box, zmax);
+    cover(box, zmax);
     const std::int32_t id = new_poly(std::move(pieces[lo]));
     if (made) made->push_back(id);
     return ~id;
@@ -231,7 +232,6 @@ std::int32_t Vbvh::build(std::vector<VisiblePolygon>& pieces, std::size_t lo, st
   const std::int32_t r = build(pieces, mid, hi, made, br, zr);
   attach(id, 0, l, bl, zl);
   attach(id, 1, r, br, zr);
-  nodes_[id].height = std::int16_t(1 + std::max(height(l), height(r)));
   box = join(bl, br);
   zmax = std::max(zl, zr);
   return id;
@@ -240,7 +240,7 @@ std::int32_t Vbvh::build(std::vector<VisiblePolygon>& pieces, std::size_t lo, st
 void Vbvh::replace(std::int32_t poly, std::vector<VisiblePolygon>& pieces, std::vector<std::int32_t>* made) {
   bool all_covered = !pieces.empty();
   for (const VisiblePolygon& p : pieces) all_covered &= p.owner >= 0;
-  if (polys_[poly].node == kBackground || !all_covered) {
+  if (polys_[poly].node == kBackground || (!all_covered && !background_in_tree_)) {
     // Pieces of the uncovered window: those a triangle now covers go into the tree, the
     // rest into the background grid.
     unhang(poly);
@@ -267,7 +267,7 @@ void Vbvh::replace(std::int32_t poly, std::vector<VisiblePolygon>& pieces, std::
 }
 
 void Vbvh::set_leaf(std::int32_t poly, VisiblePolygon contents) {
-  if (polys_[poly].node == kBackground || contents.owner < 0) {
+  if (polys_[poly].node == kBackground || (contents.owner < 0 && !background_in_tree_)) {
     unhang(poly);
     polys_[poly] = std::move(contents);
     place(poly);
@@ -279,7 +279,7 @@ void Vbvh::set_leaf(std::int32_t poly, VisiblePolygon contents) {
   polys_[poly] = std::move(contents);
   const VisiblePolygon& p = polys_[poly];
   const Box b = bounds(p.ring);
-  background_.cover(b, p.zmax);
+  cover(b, p.zmax);
   if (parent < 0) return;
   attach(parent, slot, ~poly, b, p.zmax);
   refit(parent);
@@ -297,28 +297,28 @@ void Vbvh::refit(std::int32_t id) {
   while (id >= 0) {
     // Splits and merges replace leaves in place, so the tree deepens where the image is
     // busy; rotations keep every node's children within one level of each other.
-    for (int k = 0; k < 8 && std::abs(height(nodes_[id].child[0]) - height(nodes_[id].child[1])) > 1; ++k) rotate(id);
-    VbvhNode& n = nodes_[id];
-    const std::int16_t h = std::int16_t(1 + std::max(height(n.child[0]), height(n.child[1])));
-    const bool same_height = n.height == h;
-    n.height = h;
+    for (int k = 0; k < 8 && std::abs(nodes_[id].height[0] - nodes_[id].height[1]) > 1; ++k) rotate(id);
+    const VbvhNode& n = nodes_[id];
     const std::int32_t parent = n.parent;
     if (parent < 0) return;
+    const std::int8_t h = std::int8_t(1 + std::max(n.height[0], n.height[1]));
     double zmax;
     const Box b = node_box(id, zmax);
     VbvhNode& p = nodes_[parent];
     const int s = n.slot;
-    if (same_height && p.x0[s] == b.x0 && p.y0[s] == b.y0 && p.x1[s] == b.x1 && p.y1[s] == b.y1 && p.zmax[s] == zmax)
+    if (p.height[s] == h && p.x0[s] == b.x0 && p.y0[s] == b.y0 && p.x1[s] == b.x1 && p.y1[s] == b.y1 &&
+        p.zmax[s] == zmax)
       return;
     p.x0[s] = std::int32_t(b.x0), p.y0[s] = std::int32_t(b.y0), p.x1[s] = std::int32_t(b.x1), p.y1[s] = std::int32_t(b.y1);
     p.zmax[s] = zmax;
+    p.height[s] = h;
     id = parent;
   }
 }
 
 void Vbvh::rotate(std::int32_t a) {
   VbvhNode& A = nodes_[a];
-  const int sb = height(A.child[0]) > height(A.child[1]) ? 0 : 1, sc = 1 - sb;
+  const int sb = A.height[0] > A.height[1] ? 0 : 1, sc = 1 - sb;
   const std::int32_t b = A.child[sb];
   const VbvhNode& B = nodes_[b];
   const Box box_c{A.x0[sc], A.y0[sc], A.x1[sc], A.y1[sc]};
@@ -326,7 +326,7 @@ void Vbvh::rotate(std::int32_t a) {
   const std::int32_t ref_c = A.child[sc];
   // B keeps up its taller child (d); the other (e) pairs with C. Between two equally
   // tall ones, the one whose box joins C's into the smaller box pairs with it.
-  const int h0 = height(B.child[0]), h1 = height(B.child[1]);
+  const int h0 = B.height[0], h1 = B.height[1];
   int kd = h0 > h1 ? 0 : 1;
   if (h0 == h1) {
     auto area = [](const Box& x) { return double(x.x1 - x.x0) * double(x.y1 - x.y0); };
@@ -340,7 +340,6 @@ void Vbvh::rotate(std::int32_t a) {
   const std::int32_t ref_d = B.child[kd], ref_e = B.child[ke];
   attach(b, 0, ref_e, box_e, z_e);
   attach(b, 1, ref_c, box_c, z_c);
-  nodes_[b].height = std::int16_t(1 + std::max(height(ref_e), height(ref_c)));
   attach(a, sb, ref_d, box_d, z_d);
   attach(a, sc, b, join(box_e, box_c), std::max(z_e, z_c));
 }
@@ -372,7 +371,7 @@ std::int32_t Vbvh::build_balanced(std::vector<std::int32_t>& ids, std::size_t lo
   if (hi - lo == 1) {
     box = rebuild_boxes_[ids[lo]];
     zmax = polys_[ids[lo]].zmax;
-    background_.cover(box, zmax);
+    cover(box, zmax);
     return ~ids[lo];
   }
   // Split at the median centre along the longer axis of the centres' extent.
@@ -398,7 +397,6 @@ std::int32_t Vbvh::build_balanced(std::vector<std::int32_t>& ids, std::size_t lo
   const std::int32_t r = build_balanced(ids, mid, hi, br, zr);
   attach(id, 0, l, bl, zl);
   attach(id, 1, r, br, zr);
-  nodes_[id].height = std::int16_t(1 + std::max(height(l), height(r)));
   box = join(bl, br);
   zmax = std::max(zl, zr);
   return id;

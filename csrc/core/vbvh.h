@@ -41,8 +41,8 @@ struct alignas(64) VbvhNode {
   double zmax[2];
   std::int32_t child[2];
   std::int32_t parent;  // -1 for the root
-  std::int16_t slot;    // which child of the parent it is
-  std::int16_t height;  // of the subtree: 1 + the taller child's (a polygon's is 0)
+  std::int16_t slot;       // which child of the parent it is
+  std::int8_t height[2];   // of the children's subtrees (a polygon's is 0), for rebalancing
 };
 
 class Vbvh {
@@ -50,7 +50,9 @@ class Vbvh {
   static constexpr std::int32_t kTreeRoot = INT32_MAX;
   static constexpr std::int32_t kBackground = INT32_MAX - 1;
 
-  // `background_cells`: cells per side of the background grid (more for bigger beams).
+  // `background_cells`: cells per side of the background grid (more for bigger beams),
+  // 0 to keep the uncovered window in the tree (small beams: one less structure to
+  // keep up); `cover_cells`: cells per side of the depth bound.
   void reset(Ring window, double window_zmax, int background_cells, int cover_cells);
 
   // Polygons whose box overlaps `box` and whose visible depth may be behind `zmin`.
@@ -90,7 +92,9 @@ class Vbvh {
   // Propagate a change of node `id`'s children to the boxes and heights above it,
   // rebalancing on the way (AVL-style rotations, see rotate).
   void refit(std::int32_t id);
-  int height(std::int32_t ref) const { return ref >= 0 ? nodes_[ref].height : 0; }
+  int height(std::int32_t ref) const {
+    return ref >= 0 ? 1 + std::max(nodes_[ref].height[0], nodes_[ref].height[1]) : 0;
+  }
   // Node `id`'s taller child (a node) gives its taller child to `id` and takes `id`'s
   // other child in exchange: one step closer to balance, and no box above `id` changes.
   void rotate(std::int32_t id);
@@ -99,6 +103,11 @@ class Vbvh {
                      Box& box, double& zmax);
   // Hang polygon `poly` (covered) in the tree, beside the leaf whose box it enlarges least.
   void insert_leaf(std::int32_t poly);
+  // Raise the depth bound of the cells under a covered polygon (none is kept, and none
+  // consulted, while the uncovered window is in the tree).
+  void cover(const Box& box, double zmax) {
+    if (!background_in_tree_) background_.cover(box, zmax);
+  }
   // Put polygon `poly` where its owner says: the tree, or the background grid.
   void place(std::int32_t poly);
   // Take polygon `poly` out of the background grid or the tree (its sibling takes the
@@ -113,6 +122,7 @@ class Vbvh {
   static constexpr std::int32_t kNoRoot = INT32_MIN;  // an empty tree
   std::int32_t root_ = kNoRoot;  // a node, ~polygon, or kNoRoot
   BackgroundGrid background_;
+  bool background_in_tree_ = false;
   mutable std::vector<std::int32_t> stack_;
   mutable std::int32_t near_ = -1;  // a covered leaf the last query met, or -1
   std::vector<Box> rebuild_boxes_;

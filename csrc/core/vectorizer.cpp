@@ -68,8 +68,11 @@ void Vectorizer::reset(const double* window, int num_corners, const double* tria
   // triangles; 16 and 64 within a few per cent): a beam's grid costs little next to the
   // beam, and a big beam's queries read a few short lists. The depth bound's cells are
   // twice as fine: it is one number per cell, and finer bounds skip more tree queries.
+  // Small beams (the primary renderer's tiles) keep the uncovered window in the tree:
+  // there its slivers are few, and the grid's upkeep cost more than it saved.
+  constexpr std::int64_t kGridFrom = 1 << 14;  // triangles; at 25k both ways cost the same
   const int cells = int(std::clamp(std::sqrt(double(n_) / 32.0), 1.0, 256.0));
-  tree_.reset(std::move(win), kInf, cells, 2 * cells);
+  tree_.reset(std::move(win), kInf, n_ >= kGridFrom ? cells : 0, 2 * cells);
   leaves_at_rebuild_ = 1;
 }
 
