@@ -70,7 +70,7 @@ void Vectorizer::reset(const double* window, int num_corners, const double* tria
   // twice as fine: it is one number per cell, and finer bounds skip more tree queries.
   // Small beams (the primary renderer's tiles) keep the uncovered window in the tree:
   // there its slivers are few, and the grid's upkeep cost more than it saved.
-  constexpr std::int64_t kGridFrom = 1 << 14;  // triangles; at 25k both ways cost the same
+  constexpr std::int64_t kGridFrom = 1 << 15;  // triangles; at 25k the tree is 2% faster
   const int cells = int(std::clamp(std::sqrt(double(n_) / 32.0), 1.0, 256.0));
   tree_.reset(std::move(win), kInf, n_ >= kGridFrom ? cells : 0, 2 * cells);
   leaves_at_rebuild_ = 1;
