@@ -6,9 +6,10 @@
 // depth is hidden in the whole subtree, so occluded triangles are rejected near the root
 // instead of being clipped against every leaf they overlap.
 //
-// The uncovered window (owner -1) is not in the tree but in a BackgroundGrid (see there
-// why): the tree holds the covered polygons, whose depth bounds prune, and a query asks
-// both. A polygon's `node` says where it is: an internal node, kTreeRoot, kBackground.
+// In big beams the uncovered window (owner -1) is not in the tree but in a BackgroundGrid
+// (see there why): the tree holds the covered polygons, whose depth bounds prune, and a
+// query asks both. A polygon's `node` says where it is: an internal node, kTreeRoot,
+// kBackground.
 //
 // Layout: an internal node holds both children's boxes and depth bounds (one cache line),
 // and a leaf is not a node but a polygon referenced from its parent. A query then loads
@@ -69,7 +70,7 @@ class Vbvh {
   // merges replace leaves in place, and the covered pieces of the uncovered window are
   // hung beside a neighbour, so the tree deepens where the image is busy; rotations keep
   // it balanced in height, and a rebuild whenever the leaf count has doubled restores
-  // its spatial order (without, insertion in mesh or random order gets 40% slower).
+  // its spatial order (without, insertion in mesh or random order is a third slower).
   void rebuild();
   std::int64_t leaf_count() const { return std::int64_t(polys_.size() - free_polys_.size()); }
   // Leaves in the tree: the covered polygons.
@@ -101,7 +102,8 @@ class Vbvh {
   std::int32_t build_balanced(std::vector<std::int32_t>& ids, std::size_t lo, std::size_t hi, Box& box, double& zmax);
   std::int32_t build(std::vector<VisiblePolygon>& pieces, std::size_t lo, std::size_t hi, std::vector<std::int32_t>* made,
                      Box& box, double& zmax);
-  // Hang polygon `poly` (covered) in the tree, beside the leaf whose box it enlarges least.
+  // Hang polygon `poly` (covered) in the tree: beside the covered leaf the last query met
+  // (a neighbour), else beside the leaf found from the root by least box enlargement.
   void insert_leaf(std::int32_t poly);
   // Raise the depth bound of the cells under a covered polygon (none is kept, and none
   // consulted, while the uncovered window is in the tree).
