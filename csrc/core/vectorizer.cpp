@@ -69,10 +69,13 @@ void Vectorizer::reset(const double* window, int num_corners, const double* tria
   // beam, and a big beam's queries read a few short lists. The depth bound's cells are
   // twice as fine: it is one number per cell, and finer bounds skip more tree queries.
   // Small beams (the primary renderer's tiles) keep the uncovered window in the tree:
-  // there its slivers are few, and the grid's upkeep cost more than it saved.
+  // there its slivers are few, and the grid's upkeep cost more than it saved. So does
+  // insertion in index order (mesh or random order: the grid measured 10-25% slower on
+  // the dragon), which covers the window evenly all along, so its lists stay long.
   constexpr std::int64_t kGridFrom = 1 << 15;  // triangles; at 25k the tree is 2% faster
   const int cells = int(std::clamp(std::sqrt(double(n_) / 32.0), 1.0, 256.0));
-  tree_.reset(std::move(win), kInf, n_ >= kGridFrom ? cells : 0, 2 * cells);
+  const bool grid = n_ >= kGridFrom && opt_.depth_order;
+  tree_.reset(std::move(win), kInf, grid ? cells : 0, 2 * cells);
   leaves_at_rebuild_ = 1;
 }
 
