@@ -64,7 +64,18 @@ void Vectorizer::reset(const double* window, int num_corners, const double* tria
 
   Ring win(k_);
   for (int w = 0; w < k_; ++w) win[w] = Vertex{window_[w], std::int32_t(3 * n_ + w), window_line(w)};
-  tree_.reset(std::move(win), kInf);
+  // About 32 triangles per background cell (measured on the dragon from 25k to 1.6M
+  // triangles; 16 and 64 within a few per cent): a beam's grid costs little next to the
+  // beam, and a big beam's queries read a few short lists. The depth bound's cells are
+  // twice as fine: it is one number per cell, and finer bounds skip more tree queries.
+  // Small beams (the primary renderer's tiles) keep the uncovered window in the tree:
+  // there its slivers are few, and the grid's upkeep cost more than it saved. So does
+  // insertion in index order (mesh or random order: the grid measured 10-25% slower on
+  // the dragon), which covers the window evenly all along, so its lists stay long.
+  constexpr std::int64_t kGridFrom = 1 << 15;  // triangles; at 25k the tree is 2% faster
+  const int cells = int(std::clamp(std::sqrt(double(n_) / 32.0), 1.0, 256.0));
+  const bool grid = n_ >= kGridFrom && opt_.depth_order;
+  tree_.reset(std::move(win), kInf, grid ? cells : 0, 2 * cells);
   leaves_at_rebuild_ = 1;
 }
 
@@ -334,7 +345,9 @@ void Vectorizer::insert_all() {
       const std::int64_t next = index(i + kAhead);
       __builtin_prefetch(tri_ + 9 * next);
       __builtin_prefetch(tri_ + 9 * next + 8);
-      __builtin_prefetch(&planes_[std::size_t(next)]);
+      // A plane is 40 bytes: it may straddle two cache lines.
+      __builtin_prefetch(&planes_[std::size_t(next)].a);
+      __builtin_prefetch(&planes_[std::size_t(next)].hi);
       __builtin_prefetch(labels_ + next);
       __builtin_prefetch(&canon_[std::size_t(3 * next)]);
     }
@@ -343,7 +356,7 @@ void Vectorizer::insert_all() {
 }
 
 void Vectorizer::maybe_rebuild() {
-  const std::int64_t leaves = tree_.leaf_count();
+  const std::int64_t leaves = tree_.tree_leaf_count();
   if (leaves >= 64 && leaves > 2 * leaves_at_rebuild_) {
     tree_.rebuild();
     leaves_at_rebuild_ = leaves;
@@ -559,15 +572,11 @@ void Vectorizer::insert(std::int64_t t64) {
   }
   const i128 slack = 4 * i128(visible.size() + 1) * (perimeter + 1);
   if (visible_area + slack < twice_area(tri)) return;
-  std::int32_t keep = visible[0];
-  int best = tree_.depth(keep);
-  for (std::size_t k = 1; k < visible.size(); ++k) {
-    const int dk = tree_.depth(visible[k]);
-    if (dk < best) {
-      best = dk;
-      keep = visible[k];
-    }
-  }
+  // The paper keeps the piece closest to the root. The tree is kept balanced (Vbvh
+  // rotates), so the pieces' depths differ little, and finding them walked a dozen
+  // parent links per triangle, in cache misses, for no measurable gain in the queries
+  // (nodes visited per query: 32.6 either way at 400k triangles): keep the first.
+  const std::int32_t keep = visible[0];
   for (const std::int32_t leaf : visible) {
     if (leaf != keep) tree_.remove(leaf);
   }
