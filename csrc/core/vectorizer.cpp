@@ -282,9 +282,11 @@ int Vectorizer::classify_against(const Ring& r, const Point& a, const Point& b, 
 }
 
 void Vectorizer::clip_to_window(Ring& poly) {
-  thread_local std::vector<int> s;
-  thread_local std::vector<i128> c;
-  thread_local Ring left, right;
+  // The engine's own scratch, not thread_local: in a shared library every thread_local
+  // access is a call (__tls_get_addr), 2% of a shadow beam's time at 4 per triangle.
+  std::vector<int>& s = w_.clip_s;
+  std::vector<i128>& c = w_.clip_c;
+  Ring &left = w_.clip_left, &right = w_.clip_right;
   for (int w = 0; w < k_ && !poly.empty(); ++w) {
     const int side = classify_against(poly, window_[w], window_[(w + 1) % k_], window_line(w), s, c);
     if (side > 0) continue;
@@ -384,60 +386,15 @@ void Vectorizer::insert(std::int64_t t64) {
   i128 visible_area = 0;
   const std::size_t nt = tri.size();
 
-  // Cut along the input edges themselves (through the rounded input vertices), not
-  // through the window-clipped polygon's rounded corners, which may be close together
-  // and tilt the line by their rounding over a long lever.
+  edge_cuts(t, tri);
   std::vector<Point>&cut_a = w_.cut_a, &cut_b = w_.cut_b;
-  cut_a.resize(nt);
-  cut_b.resize(nt);
-  {
-    const double* v = tri_ + 9 * std::int64_t(t);
-    for (std::size_t j = 0; j < nt; ++j) {
-      const Point& ra = tri[j].p;
-      const Point& rb = tri[j + 1 == nt ? 0 : j + 1].p;
-      cut_a[j] = ra;
-      cut_b[j] = rb;
-      const std::int32_t l = tri[j].line;
-      if (l >= 3 * n_ || l / 3 != t) continue;
-      const int e = l % 3;
-      const double* p = v + 3 * e;
-      const double* q = v + 3 * ((e + 1) % 3);
-      if (!(std::fabs(p[0]) <= kGuard && std::fabs(p[1]) <= kGuard && std::fabs(q[0]) <= kGuard &&
-            std::fabs(q[1]) <= kGuard))
-        continue;
-      Point pa{to_fixed(p[0]), to_fixed(p[1])}, pb{to_fixed(q[0]), to_fixed(q[1])};
-      if (i128(pb.x - pa.x) * (rb.x - ra.x) + i128(pb.y - pa.y) * (rb.y - ra.y) < 0) std::swap(pa, pb);
-      cut_a[j] = pa;
-      cut_b[j] = pb;
-    }
-  }
 
   for (const std::int32_t leaf : leaves) {
     const VisiblePolygon& host = tree_.poly(leaf);
     const std::int32_t old = host.owner;
     // Separating axes first, on the host as it is: most leaves a triangle's box meets
     // are disjoint from it, and are rejected here without copying or cutting anything.
-    bool separated = false;
-    for (std::size_t j = 0; j < nt && !separated; ++j) {
-      bool all_right = true;
-      for (const Vertex& v : host.ring) {
-        if (cross(cut_a[j], cut_b[j], v.p) > 0) {
-          all_right = false;
-          break;
-        }
-      }
-      separated = all_right;
-    }
-    // Then the host's own edges: a host near a corner of the triangle is often cut off
-    // by none of the triangle's edges alone, and would be cut by two to learn that.
-    const std::size_t nh = host.ring.size();
-    for (std::size_t i = 0; i < nh && !separated; ++i) {
-      const Point& a = host.ring[i].p;
-      const Point& b = host.ring[i + 1 == nh ? 0 : i + 1].p;
-      bool all_right = true;
-      for (std::size_t j = 0; j < nt && all_right; ++j) all_right = cross(a, b, tri[j].p) <= 0;
-      separated = all_right;
-    }
+    const bool separated = separated_from(host.ring, tri);
     if (separated) continue;
     // Crossings made while cutting a host that ends up unchanged are never referenced:
     // forget them, so the provenance table grows with the output, not with the work.
@@ -689,7 +646,9 @@ void merge_convex_neighbours(std::vector<Ring>& rings, std::vector<std::int32_t>
 // --- subtraction (shadow beams with a planar light; see vectorizer.h) -----------------
 
 void Vectorizer::edge_cuts(std::int32_t t, const Ring& tri) {
-  // As in insert: cut along the input edges through the rounded input vertices.
+  // Cut along the input edges themselves (through the rounded input vertices), not
+  // through the window-clipped polygon's rounded corners, which may be close together
+  // and tilt the line by their rounding over a long lever.
   const std::size_t nt = tri.size();
   w_.cut_a.resize(nt);
   w_.cut_b.resize(nt);
@@ -715,6 +674,8 @@ void Vectorizer::edge_cuts(std::int32_t t, const Ring& tri) {
 }
 
 bool Vectorizer::separated_from(const Ring& host, const Ring& tri) const {
+  // The triangle's cut lines first, then the host's own edges: a host near a corner of
+  // the triangle is often cut off by none of the triangle's edges alone.
   const std::size_t nt = tri.size(), nh = host.size();
   for (std::size_t j = 0; j < nt; ++j) {
     bool all_right = true;

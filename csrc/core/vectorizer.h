@@ -97,6 +97,9 @@ class Vectorizer {
     std::vector<VisiblePolygon> pieces;
     std::vector<Ring> residuals;
     std::vector<Point> cut_a, cut_b;
+    std::vector<int> clip_s;  // clip_to_window's
+    std::vector<i128> clip_c;
+    Ring clip_left, clip_right;
     std::vector<std::uint64_t> order, order_tmp;  // insertion order of insert_all: (depth key, index)
     std::vector<std::uint32_t> radix_count;
   } w_;
