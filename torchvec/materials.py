@@ -51,6 +51,41 @@ def _per_face(value: torch.Tensor, num_faces: int, what: str, owner: str, object
     return value.unsqueeze(0).expand(num_faces, *value.shape)
 
 
+class _Parameter:
+    """A material parameter, one value per mesh or one row per face, checked when set.
+
+    ``check(value, name)`` returns the tensor; ``object_rank`` is the rank of a per-mesh
+    value (0 for a scalar like alpha, 1 for an RGB colour). The tensor lives in the
+    instance as ``_<name>``.
+    """
+
+    def __init__(self, check, object_rank: int):
+        self.check, self.object_rank = check, object_rank
+
+    def __set_name__(self, owner, name: str) -> None:
+        self.name, self.slot = name, "_" + name
+
+    def __get__(self, obj, objtype=None):
+        return self if obj is None else getattr(obj, self.slot)
+
+    def __set__(self, obj, value) -> None:
+        setattr(obj, self.slot, self.check(value, self.name))
+
+    def per_face(self, obj, num_faces: int) -> torch.Tensor:
+        """``[num_faces, ...]``: a broadcast view of a per-mesh value, or the checked rows."""
+        return _per_face(getattr(obj, self.slot), num_faces, self.name, obj.name, self.object_rank)
+
+    def validate(self, obj, num_faces: int) -> None:
+        self.check(getattr(obj, self.slot), f"{self.name} of material '{obj.name}'")
+        self.per_face(obj, num_faces)
+
+    def describe(self, obj) -> str:
+        v = getattr(obj, self.slot)
+        if v.dim() > self.object_rank:
+            return f"per-face {list(v.shape)}"
+        return str(v.tolist() if v.dim() else float(v))
+
+
 class Material(ABC):
     """Abstract base class of the materials.
 
@@ -61,18 +96,28 @@ class Material(ABC):
 
     name: str
     two_sided = False
+    #: Names of the class's :class:`_Parameter` attributes, in order.
+    _parameters: tuple[str, ...] = ()
 
-    @abstractmethod
+    def _face(self, parameter: str, num_faces: int) -> torch.Tensor:
+        return getattr(type(self), parameter).per_face(self, num_faces)
+
     def tensors(self) -> list[torch.Tensor]:
         """The float parameter tensors (for dtype decisions and checks)."""
+        return [getattr(self, p) for p in self._parameters]
 
     @abstractmethod
     def face_base_color(self, num_faces: int) -> torch.Tensor:
         """The colour ``render(mode="albedo")`` shows, ``[num_faces, 3]`` (differentiable)."""
 
-    @abstractmethod
     def validate(self, num_faces: int) -> None:
         """Re-check every parameter (finite, shape, per-face rows == ``num_faces``)."""
+        for p in self._parameters:
+            getattr(type(self), p).validate(self, num_faces)
+
+    def __repr__(self) -> str:
+        params = "".join(f", {p}={getattr(type(self), p).describe(self)}" for p in self._parameters)
+        return f"{type(self).__name__}(name={self.name!r}{params})"
 
 
 class Diffuse(Material):
@@ -97,17 +142,12 @@ class Diffuse(Material):
         torch.Size([3])
     """
 
+    albedo = _Parameter(_rgb, 1)
+    _parameters = ("albedo",)
+
     def __init__(self, albedo=(0.5, 0.5, 0.5), name: str = "diffuse"):
         self.name = check_name(name, "Diffuse")
         self.albedo = albedo
-
-    @property
-    def albedo(self) -> torch.Tensor:
-        return self._albedo
-
-    @albedo.setter
-    def albedo(self, value) -> None:
-        self._albedo = _rgb(value, "albedo")
 
     @property
     def per_face(self) -> bool:
@@ -116,21 +156,10 @@ class Diffuse(Material):
 
     def face_albedo(self, num_faces: int) -> torch.Tensor:
         """Albedo per face ``[num_faces, 3]`` (a broadcast view for a per-mesh colour)."""
-        return _per_face(self._albedo, num_faces, "albedo", self.name, 1)
+        return self._face("albedo", num_faces)
 
     def face_base_color(self, num_faces: int) -> torch.Tensor:
         return self.face_albedo(num_faces)
-
-    def tensors(self) -> list[torch.Tensor]:
-        return [self._albedo]
-
-    def validate(self, num_faces: int) -> None:
-        _rgb(self._albedo, f"albedo of material '{self.name}'")
-        self.face_albedo(num_faces)
-
-    def __repr__(self) -> str:
-        kind = f"per-face [{self._albedo.shape[0]}, 3]" if self.per_face else str(self._albedo.tolist())
-        return f"Diffuse(name={self.name!r}, albedo={kind})"
 
 
 def _alpha(value, name: str) -> torch.Tensor:
@@ -172,51 +201,25 @@ class RoughConductor(Material):
         [0.30000001192092896, 0.30000001192092896]
     """
 
+    alpha = _Parameter(_alpha, 0)
+    specular_reflectance = _Parameter(_rgb, 1)
+    _parameters = ("alpha", "specular_reflectance")
+
     def __init__(self, alpha=0.1, specular_reflectance=(1.0, 1.0, 1.0), name: str = "roughconductor"):
         self.name = check_name(name, "RoughConductor")
         self.alpha = alpha
         self.specular_reflectance = specular_reflectance
 
-    @property
-    def alpha(self) -> torch.Tensor:
-        return self._alpha
-
-    @alpha.setter
-    def alpha(self, value) -> None:
-        self._alpha = _alpha(value, "alpha")
-
-    @property
-    def specular_reflectance(self) -> torch.Tensor:
-        return self._specular
-
-    @specular_reflectance.setter
-    def specular_reflectance(self, value) -> None:
-        self._specular = _rgb(value, "specular_reflectance")
-
     def face_alpha(self, num_faces: int) -> torch.Tensor:
         """GGX alpha per face ``[num_faces]`` (a broadcast view for a per-mesh value)."""
-        return _per_face(self._alpha, num_faces, "alpha", self.name, 0)
+        return self._face("alpha", num_faces)
 
     def face_specular(self, num_faces: int) -> torch.Tensor:
         """Specular reflectance per face ``[num_faces, 3]``."""
-        return _per_face(self._specular, num_faces, "specular_reflectance", self.name, 1)
+        return self._face("specular_reflectance", num_faces)
 
     def face_base_color(self, num_faces: int) -> torch.Tensor:
         return self.face_specular(num_faces)
-
-    def tensors(self) -> list[torch.Tensor]:
-        return [self._alpha, self._specular]
-
-    def validate(self, num_faces: int) -> None:
-        _alpha(self._alpha, f"alpha of material '{self.name}'")
-        _rgb(self._specular, f"specular_reflectance of material '{self.name}'")
-        self.face_alpha(num_faces)
-        self.face_specular(num_faces)
-
-    def __repr__(self) -> str:
-        a = f"per-face [{self._alpha.shape[0]}]" if self._alpha.dim() else str(float(self._alpha))
-        spec = self._specular.tolist() if self._specular.dim() == 1 else f"per-face [{self._specular.shape[0]}, 3]"
-        return f"RoughConductor(name={self.name!r}, alpha={a}, specular_reflectance={spec})"
 
 
 class Conductor(Material):
@@ -235,35 +238,19 @@ class Conductor(Material):
         TypeError, ValueError: bad type/shape, NaN/inf.
     """
 
+    specular_reflectance = _Parameter(_rgb, 1)
+    _parameters = ("specular_reflectance",)
+
     def __init__(self, specular_reflectance=(1.0, 1.0, 1.0), name: str = "conductor"):
         self.name = check_name(name, "Conductor")
         self.specular_reflectance = specular_reflectance
 
-    @property
-    def specular_reflectance(self) -> torch.Tensor:
-        return self._specular
-
-    @specular_reflectance.setter
-    def specular_reflectance(self, value) -> None:
-        self._specular = _rgb(value, "specular_reflectance")
-
     def face_specular(self, num_faces: int) -> torch.Tensor:
         """Specular reflectance per face ``[num_faces, 3]``."""
-        return _per_face(self._specular, num_faces, "specular_reflectance", self.name, 1)
+        return self._face("specular_reflectance", num_faces)
 
     def face_base_color(self, num_faces: int) -> torch.Tensor:
         return self.face_specular(num_faces)
-
-    def tensors(self) -> list[torch.Tensor]:
-        return [self._specular]
-
-    def validate(self, num_faces: int) -> None:
-        _rgb(self._specular, f"specular_reflectance of material '{self.name}'")
-        self.face_specular(num_faces)
-
-    def __repr__(self) -> str:
-        s = self._specular.tolist() if self._specular.dim() == 1 else f"per-face [{self._specular.shape[0]}, 3]"
-        return f"Conductor(name={self.name!r}, specular_reflectance={s})"
 
 
 class TwoSided(Material):
