@@ -54,24 +54,30 @@ inline void line_through_vjp(const double* p, const double* q, const Line& g, do
   gq[1] += g.c * p[0] - g.a;
 }
 
-// Triangle i's depth plane z = a x + b y + c (torchvec.provenance.depth_planes).
-inline Line depth_plane(const double* p) {
+// The normal (v1 - v0) x (v2 - v0) of triangle p [3][3].
+inline void triangle_normal(const double* p, double* n) {
   const double e1[3] = {p[3] - p[0], p[4] - p[1], p[5] - p[2]};
   const double e2[3] = {p[6] - p[0], p[7] - p[1], p[8] - p[2]};
-  const double n0 = e1[1] * e2[2] - e1[2] * e2[1];
-  const double n1 = e1[2] * e2[0] - e1[0] * e2[2];
-  const double n2 = e1[0] * e2[1] - e1[1] * e2[0];
-  const double a = -n0 / n2, b = -n1 / n2;
+  n[0] = e1[1] * e2[2] - e1[2] * e2[1];
+  n[1] = e1[2] * e2[0] - e1[0] * e2[2];
+  n[2] = e1[0] * e2[1] - e1[1] * e2[0];
+}
+
+// Triangle i's depth plane z = a x + b y + c (torchvec.provenance.depth_planes).
+inline Line depth_plane(const double* p) {
+  double n[3];
+  triangle_normal(p, n);
+  const double a = -n[0] / n[2], b = -n[1] / n[2];
   return {a, b, p[2] - a * p[0] - b * p[1]};
 }
 
 // Adds dL/d(triangle vertices) [3][3] given dL/d(depth plane) = g.
 void depth_plane_vjp(const double* p, const Line& g, double* gp) {
-  const double e1[3] = {p[3] - p[0], p[4] - p[1], p[5] - p[2]};
+  const double e1[3] = {p[3] - p[0], p[4] - p[1], p[5] - p[2]};  // for the normal's vjp below
   const double e2[3] = {p[6] - p[0], p[7] - p[1], p[8] - p[2]};
-  const double n0 = e1[1] * e2[2] - e1[2] * e2[1];
-  const double n1 = e1[2] * e2[0] - e1[0] * e2[2];
-  const double n2 = e1[0] * e2[1] - e1[1] * e2[0];
+  double n[3];
+  triangle_normal(p, n);
+  const double n0 = n[0], n1 = n[1], n2 = n[2];
   const double a = -n0 / n2, b = -n1 / n2;
   // c = z0 - a x0 - b y0
   gp[2] += g.c;
