@@ -3,6 +3,8 @@
 Build with ``pip install --no-build-isolation -e .`` so the installed torch is used
 (an isolated build would download another torch). ``DEBUG=1`` gives ``-O0 -g`` with
 AddressSanitizer and UBSan for hunting memory errors in the geometry core.
+``TORCHVEC_NINJA=1`` builds with ninja (incremental, ``MAX_JOBS`` in parallel) where it is
+installed: for development; the default needs nothing beyond a compiler.
 """
 
 import glob
@@ -12,6 +14,7 @@ from setuptools import find_packages, setup
 from torch.utils.cpp_extension import BuildExtension, CppExtension
 
 debug = os.environ.get("DEBUG", "0") == "1"
+use_ninja = os.environ.get("TORCHVEC_NINJA", "0") == "1"
 sources = sorted(glob.glob("csrc/core/*.cpp")) + sorted(glob.glob("csrc/torch/*.cpp"))
 cxx_flags = ["-std=c++17", "-fopenmp", "-DTORCHVEC_WITH_OPENMP"]
 link_flags = ["-fopenmp"]
@@ -36,7 +39,7 @@ setup(
             extra_link_args=link_flags,
         )
     ],
-    cmdclass={"build_ext": BuildExtension.with_options(use_ninja=False)},
+    cmdclass={"build_ext": BuildExtension.with_options(use_ninja=use_ninja)},
     python_requires=">=3.10",
     install_requires=["torch>=2.4", "numpy", "trimesh", "scikit-image", "tqdm"],
     extras_require={"test": ["pytest", "shapely"], "validation": ["mitsuba"]},

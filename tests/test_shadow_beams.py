@@ -15,6 +15,8 @@ import torch
 
 from shadow_oracle import layered_visible_form_factor, raycast_form_factor, rectangle_form_factor
 from torchvec import SceneBVH
+from torchvec.closed_meshes import closed_surface_ids
+from torchvec.mesh_adjacency import face_neighbors
 from torchvec.shading import polygon_irradiance
 from torchvec.shadow_beams import MAX_LIGHT_HALF_ANGLE, LightPolygons, visible_light_polygons
 
@@ -343,6 +345,13 @@ def test_opcheck_ops():
     torch.library.opcheck(torch.ops.torchvec.shadow_beam_polygons.default,
                           (tris, em, pts, nrm, own, point, light, frame, window, hull, hull_size, near,
                            hits.offsets, hits.indices))
+    closed = closed_surface_ids(tris, torch.tensor([0, 2, 14]))
+    torch.library.opcheck(torch.ops.torchvec.shadow_beam_polygons.default,
+                          (tris, em, pts, nrm, own, point, light, frame, window, hull, hull_size, near,
+                           hits.offsets, hits.indices, True, closed, face_neighbors(tris), far))
+    with pytest.raises(ValueError, match="far is required"):
+        torch.ops.torchvec.shadow_beam_polygons(tris, em, pts, nrm, own, point, light, frame, window, hull, hull_size,
+                                                near, hits.offsets, hits.indices, True, closed)
 
 
 def test_scene_geometry_of_meshes_and_lights():

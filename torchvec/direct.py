@@ -46,6 +46,7 @@ from dataclasses import dataclass
 import torch
 
 from .closed_meshes import closed_surface_ids
+from .mesh_adjacency import face_neighbors
 from .pixel_beams import pixel_polygons
 from .pixel_groups import (
     MAX_GROUPS,
@@ -87,6 +88,9 @@ class SurfaceTable:
         radiance: float64 ``[F, 3]`` emitted radiance from the front side (0 where not emitting).
         closed: int64 ``[F]`` closed-surface ids (:func:`torchvec.closed_meshes.closed_surface_ids`),
             which let shadow beams leave out the front half of closed occluders.
+        neighbors: int64 ``[F, 3]`` the face across each edge
+            (:func:`torchvec.mesh_adjacency.face_neighbors`), which lets shadow beams cut
+            out only the occluders along the outline of their union.
     """
 
     triangles: torch.Tensor
@@ -99,6 +103,7 @@ class SurfaceTable:
     specular: torch.Tensor
     radiance: torch.Tensor
     closed: torch.Tensor
+    neighbors: torch.Tensor
 
     @property
     def num_faces(self) -> int:
@@ -163,6 +168,7 @@ def surface_table(scene) -> SurfaceTable:
         geo.triangles, geo.object_index, geo.emitter, torch.cat(kind), torch.cat(two_sided),
         torch.cat(albedo), torch.cat(alpha), torch.cat(specular), torch.cat(radiance),
         closed_surface_ids(geo.triangles, geo.face_offsets),
+        face_neighbors(geo.triangles),
     )
 
 
@@ -170,7 +176,8 @@ def _light_polygons(table: SurfaceTable, points, normals, own_face):
     # Imported here: the shadow-beam op is a separate part of the library (issue 4 part B).
     from .shadow_beams import visible_light_polygons
 
-    return visible_light_polygons(table.triangles, table.emitter, points, normals, own_face, closed=table.closed)
+    return visible_light_polygons(table.triangles, table.emitter, points, normals, own_face, closed=table.closed,
+                                  neighbors=table.neighbors)
 
 
 def shade_members(

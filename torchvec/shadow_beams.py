@@ -152,6 +152,20 @@ def _index_tensor(x, name: str, size: int) -> torch.Tensor:
     return x.contiguous()
 
 
+def _neighbor_table(x, num_faces: int) -> torch.Tensor:
+    if not isinstance(x, torch.Tensor):
+        raise TypeError(f"neighbors must be a torch.Tensor, got {type(x).__name__}")
+    if x.dtype != torch.int64:
+        raise TypeError(f"neighbors must have dtype torch.int64, got {x.dtype}")
+    if x.dim() != 2 or x.shape[0] != num_faces or x.shape[1] != 3:
+        raise ValueError(f"neighbors must have shape [{num_faces}, 3], got {list(x.shape)}")
+    if x.device.type != "cpu":
+        raise ValueError(f"neighbors must be on the CPU, got device {x.device}")
+    if bool(((x < -1) | (x >= num_faces)).any()):
+        raise ValueError(f"neighbors values must be -1 or a face index in [0, {num_faces})")
+    return x.contiguous()
+
+
 def _validate(triangles, emitter, points, normals, own_face, bvh):
     tri = as_float_tensor(triangles, "triangles", (None, 3, 3)).to(torch.float64)
     num_faces = tri.shape[0]
@@ -197,7 +211,7 @@ def _shift_pieces(prov: torch.Tensor, pieces_before: int) -> torch.Tensor:
     return prov
 
 
-def _run_engine(tri_d, emitter, pts_d, nrm_d, own_face, bvh, subtract=True, closed=None):
+def _run_engine(tri_d, emitter, pts_d, nrm_d, own_face, bvh, subtract=True, closed=None, neighbors=None):
     """The C++ stages over chunks of points; returns the concatenated tables."""
     out = {k: [] for k in ("point", "light", "frame", "window", "hull", "hull_size", "near", "dirs", "offsets", "pbeam", "face", "prov",
                            "pieces", "piece_beam")}
@@ -215,7 +229,7 @@ def _run_engine(tri_d, emitter, pts_d, nrm_d, own_face, bvh, subtract=True, clos
         hits = bvh.query_batch(p[point], corners, query_near, far, axes=frame[:, 2].contiguous())
         dirs, offsets, pbeam, face, prov, pieces, piece_beam = torch.ops.torchvec.shadow_beam_polygons(
             tri_d, emitter, p, n, o, point, light, frame, window, hull, hull_size, near, hits.offsets, hits.indices,
-            subtract, closed)
+            subtract, closed, neighbors, far)
         out["point"].append(point + s0)
         out["light"].append(light)
         out["frame"].append(frame)
@@ -393,7 +407,8 @@ def _shadow_beam_setup_fake(triangles, emitter, points, normals, own_face, max_h
 
 @torch.library.register_fake("torchvec::shadow_beam_polygons")
 def _shadow_beam_polygons_fake(triangles, emitter, points, normals, own_face, beam_point, beam_light, frame, window,
-                               hull, hull_size, near, hit_offsets, hit_indices, subtract=True, closed=None):
+                               hull, hull_size, near, hit_offsets, hit_indices, subtract=True, closed=None,
+                               neighbors=None, far=None):
     ctx = torch.library.get_ctx()
     v, p, q = ctx.new_dynamic_size(), ctx.new_dynamic_size(), ctx.new_dynamic_size()
     f, i = dict(dtype=torch.float64), dict(dtype=torch.int64)
@@ -402,7 +417,7 @@ def _shadow_beam_polygons_fake(triangles, emitter, points, normals, own_face, be
             points.new_empty((q,), **i))
 
 
-def visible_light_polygons(triangles, emitter, points, normals, own_face, bvh=None, *, closed=None,
+def visible_light_polygons(triangles, emitter, points, normals, own_face, bvh=None, *, closed=None, neighbors=None,
                            subtract: bool = True) -> LightPolygons:
     """Visible parts of the area lights' front faces from each shading point (paper §5.2).
 
@@ -421,6 +436,12 @@ def visible_light_polygons(triangles, emitter, points, normals, own_face, bvh=No
             seen from behind, so where such a mesh lies wholly between the point and a planar
             light, its faces seen from the front are left out: the same shadow from half the
             occluders. None treats every face as open.
+        neighbors: optional int64 ``[F, 3]`` from :func:`torchvec.mesh_adjacency.face_neighbors`:
+            the face across each edge. With it, subtraction cuts out only the occluders
+            along the outline of the occluders' union (a face whose three neighbours are
+            occluders seen from the same side lies inside it) and drops each piece of
+            light left that another occluder covers: the same visible light, from cuts
+            along the outline alone. None cuts out every occluder.
         subtract: where a beam's light is planar and every occluder lies wholly in front
             of its plane (the usual case), cut the occluders' outlines out of the light
             with no depth tests (faster, and an occluded light ends the beam early);
@@ -434,7 +455,7 @@ def visible_light_polygons(triangles, emitter, points, normals, own_face, bvh=No
 
     Raises:
         TypeError: wrong tensor types or dtypes, ``bvh`` not a SceneBVH.
-        ValueError: wrong shapes, NaN/inf, non-unit normals, ``emitter``/``own_face`` values
+        ValueError: wrong shapes, NaN/inf, non-unit normals, ``emitter``/``own_face``/``neighbors`` values
             out of range, or ``bvh`` over another number of triangles.
 
     Example:
@@ -453,8 +474,10 @@ def visible_light_polygons(triangles, emitter, points, normals, own_face, bvh=No
         bvh = SceneBVH(tri_d)
     if closed is not None:
         closed = _index_tensor(closed, "closed", tri.shape[0])
+    if neighbors is not None:
+        neighbors = _neighbor_table(neighbors, tri.shape[0])
     t = _run_engine(tri_d, emitter, pts.detach().contiguous(), nrm.detach().contiguous(), own_face, bvh, bool(subtract),
-                    closed)
+                    closed, neighbors)
     if t is None or t["pbeam"].shape[0] == 0:
         return _empty()
     dirs = _directions(tri, pts, t)

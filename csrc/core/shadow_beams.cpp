@@ -539,15 +539,130 @@ void closed_windings(const ShadowInputs& in, const LightPlanes& planes, std::int
   for (ClosedWinding& w : out) w.outside = !w.ambiguous && w.winding == 0;
 }
 
+struct Piece {
+  std::int64_t face;
+  std::int64_t a[3], b[3];  // vertex j: corner a[j] if a[j] == b[j], else near crossing on edge a[j] -> b[j]
+  bool whole() const { return a[0] == b[0] && a[1] == b[1] && a[2] == b[2]; }
+};
+
+// An occluder that lies inside the occluders' union (occluder_outline): its corners and
+// bounding box in fixed point times 3 (so that the centroid of three ring corners, times
+// 3, is an integer point too), and its winding there.
+struct InnerOccluder {
+  Point c[3];
+  i64 x0, y0, x1, y1;
+  int winding;
+  // Closed triangle: a point on its edge counts (see occluder_outline).
+  bool covers(const Point& q) const {
+    if (q.x < x0 || q.x > x1 || q.y < y0 || q.y > y1) return false;
+    for (int e = 0; e < 3; ++e)
+      if (winding * orient(c[e], c[(e + 1) % 3], q) < 0) return false;
+    return true;
+  }
+};
+
+// Winding (+1 / -1) of a projected triangle (x, y, depth rows) with its corners rounded as
+// the engine rounds them (`corners`), or 0: degenerate after rounding, or reaching past the
+// guard box (the engine clips it in double first, so its corners are not these).
+int fixed_winding(const double* xyz, Point* corners) {
+  for (int j = 0; j < 3; ++j) {
+    const double x = xyz[3 * j], y = xyz[3 * j + 1];
+    if (!(std::fabs(x) <= kGuard && std::fabs(y) <= kGuard)) return 0;
+    corners[j] = Point{to_fixed(x), to_fixed(y)};
+  }
+  return orient(corners[0], corners[1], corners[2]);
+}
+
+// Which occluders of a subtraction beam need cutting out: those along the outline of the
+// occluders' union. The rest go to `inner` (flag per piece) and `out`.
+//
+// Why it is exact: a point inside an edge whose two faces are occluders projected with
+// the same winding is covered on both sides (the two triangles lie on opposite sides of
+// their shared edge, and shared corners round to the same fixed-point corner: equal
+// positions give equal projections). A corner all of whose faces are such is covered all
+// round: consecutive faces of its fan turn the same way, and the fan closes, so it sweeps
+// a whole number (>= 1) of turns. So every point of the union's boundary lies on a face
+// with an edge that has no such partner: a boundary, non-manifold or inconsistently wound
+// edge (neighbor -1), or a partner that is not a whole occluder piece of this beam
+// (clipped by the near plane, missing the window, the light, behind it, seen edge-on,
+// outside the guard box) or is wound the other way (the outline seen from the point).
+// Those faces are cut out; then no piece of light left has the union's boundary inside it,
+// so it lies wholly inside the union, and then some inner occluder covers any point
+// inside it (a closed triangle: the point may lie on an inner edge), or wholly outside.
+// The engine rounds its cuts, so the classification of a piece a rounding unit wide is
+// only as good as the cut itself.
+void occluder_outline(const ShadowInputs& in, const std::vector<Piece>& pieces, const std::vector<double>& tri,
+                      const std::vector<signed char>& role, std::vector<char>& inner, std::vector<InnerOccluder>& out) {
+  thread_local std::vector<std::int32_t> slot;  // face -> its whole occluder piece in this beam, or -1
+  thread_local std::vector<signed char> winding;
+  thread_local std::vector<Point> corners;
+  if (std::int64_t(slot.size()) < in.num_faces) slot.assign(std::size_t(in.num_faces), -1);
+  const std::size_t n = pieces.size();
+  inner.assign(n, 0);
+  out.clear();
+  winding.assign(n, 0);
+  corners.resize(3 * n);
+  for (std::size_t i = 0; i < n; ++i) {
+    if (role[i] != kRoleOccluder || !pieces[i].whole()) continue;
+    winding[i] = static_cast<signed char>(fixed_winding(&tri[9 * i], &corners[3 * i]));
+    if (winding[i] != 0) slot[std::size_t(pieces[i].face)] = std::int32_t(i);
+  }
+  for (std::size_t i = 0; i < n; ++i) {
+    if (winding[i] == 0) continue;
+    const std::int64_t* nb = in.neighbors + 3 * pieces[i].face;
+    bool surrounded = true;
+    for (int j = 0; j < 3 && surrounded; ++j) {
+      const std::int32_t g = nb[j] < 0 ? -1 : slot[std::size_t(nb[j])];
+      surrounded = g >= 0 && winding[std::size_t(g)] == winding[i];
+    }
+    if (!surrounded) continue;
+    inner[i] = 1;
+    InnerOccluder t;
+    for (int j = 0; j < 3; ++j) t.c[j] = Point{3 * corners[3 * i + j].x, 3 * corners[3 * i + j].y};
+    t.x0 = std::min({t.c[0].x, t.c[1].x, t.c[2].x}), t.x1 = std::max({t.c[0].x, t.c[1].x, t.c[2].x});
+    t.y0 = std::min({t.c[0].y, t.c[1].y, t.c[2].y}), t.y1 = std::max({t.c[0].y, t.c[1].y, t.c[2].y});
+    t.winding = winding[i];
+    out.push_back(t);
+  }
+  for (std::size_t i = 0; i < n; ++i)
+    if (winding[i] != 0) slot[std::size_t(pieces[i].face)] = -1;
+}
+
+// Three times a point well inside a convex counter-clockwise ring of positive area: the
+// centroid of a large triangle of its corners (the first corner, the corner farthest from
+// it, the corner farthest from the line through those two). A rounded cut may leave a
+// corner of the ring a rounding unit past the occluder it follows, so the point must keep
+// away from the corners: a triangle of three neighbouring corners can be such a sliver.
+// False if the corners lie on one line.
+bool interior_point3(const Ring& r, Point& q) {
+  const std::size_t n = r.size();
+  if (n < 3) return false;
+  const Point& a = r[0].p;
+  std::size_t ib = 1;
+  i128 best = -1;
+  for (std::size_t j = 1; j < n; ++j) {
+    const i128 dx = r[j].p.x - a.x, dy = r[j].p.y - a.y;
+    const i128 d2 = dx * dx + dy * dy;
+    if (d2 > best) best = d2, ib = j;
+  }
+  const Point& b = r[ib].p;
+  std::size_t ic = 0;
+  best = 0;
+  for (std::size_t j = 1; j < n; ++j) {
+    const i128 h = cross(a, b, r[j].p);
+    const i128 ah = h < 0 ? -h : h;
+    if (ah > best) best = ah, ic = j;
+  }
+  if (best == 0) return false;
+  const Point& c = r[ic].p;
+  q = Point{a.x + b.x + c.x, a.y + b.y + c.y};
+  return true;
+}
+
 // What one beam hands to the concatenation (piece ids local to the beam).
 struct BeamResult {
   std::vector<double> directions;
   std::vector<std::int64_t> counts, face, prov, pieces;
-};
-
-struct Piece {
-  std::int64_t face;
-  std::int64_t a[3], b[3];  // vertex j: corner a[j] if a[j] == b[j], else near crossing on edge a[j] -> b[j]
 };
 
 // One beam: candidates -> pieces -> engine -> light polygons.
@@ -606,7 +721,12 @@ void run_beam(const ShadowInputs& in, const ShadowBeams& beams, std::int64_t bi,
       const double X = cx + ((k == 1 || k == 2) ? hx : -hx), Y = cy + (k >= 2 ? hy : -hy);
       for (int c = 0; c < 3; ++c) window_dirs[3 * k + c] = a[c] + X * u[c] + Y * v[c];
     }
-    if (point_side != 0)
+    // The count sees only the candidates, which reach no farther than the beam's `far`:
+    // the axis must meet the light's plane within that depth, or a crossing beyond it
+    // would be missed. A beam's axis points into the light's hull, but a cube-face beam's
+    // (split_beams) need not point at the light at all.
+    const double t_light = -h / dot3(&planes.plane[4 * l], a);
+    if (point_side != 0 && t_light > 0.0 && t_light <= beams.far[bi])
       closed_windings(in, planes, l, point_side, p, a, near, window_dirs, hits, num_hits, own, windings);
   }
   auto cull = [&](std::int64_t f, int side) {
@@ -658,10 +778,29 @@ void run_beam(const ShadowInputs& in, const ShadowBeams& beams, std::int64_t bi,
       add_piece(Piece{f, {A, B, C}, {A, C, A}}, r, label);
     }
   }
-  const std::int64_t n = std::int64_t(labels.size());
+  std::int64_t n = std::int64_t(labels.size());
   if (n == 0) return;
   thread_local std::vector<signed char> role;
   const bool subtracting = subtract && planar_light_roles(labels, rel, role);
+  thread_local std::vector<InnerOccluder> inner_occluders;
+  inner_occluders.clear();
+  if (subtracting && in.neighbors) {
+    // Only the light and the occluders along the union's outline go into the engine: the
+    // inner ones are only point-tested against what is left of the light (below).
+    thread_local std::vector<char> inner;
+    occluder_outline(in, pieces, tri, role, inner, inner_occluders);
+    std::int64_t kept = 0;
+    for (std::int64_t i = 0; i < n; ++i) {
+      if (inner[std::size_t(i)]) continue;
+      if (kept != i) {
+        std::copy(&tri[9 * i], &tri[9 * i] + 9, &tri[9 * kept]);
+        labels[kept] = labels[i], pieces[kept] = pieces[i], role[kept] = role[i];
+      }
+      ++kept;
+    }
+    n = kept;
+    tri.resize(std::size_t(9 * n)), labels.resize(std::size_t(n)), pieces.resize(std::size_t(n));
+  }
   if (!subtracting) {
     // Depths decide, so every occluder gets its own label: a shared one would let the
     // engine keep a farther occluder's depth where a nearer one covers it only in part
@@ -675,7 +814,9 @@ void run_beam(const ShadowInputs& in, const ShadowBeams& beams, std::int64_t bi,
   opt.split_penetrating = true;
   engine.reset(&beams.hull[2 * kMaxWindowHull * bi], int(beams.hull_size[bi]), tri.data(), labels.data(), n, opt);
   // Nearest first: the result does not depend on the order (paper §4), but the Visibility
-  // BVH's depth bounds then reject most of what lies behind (the light comes last).
+  // BVH's depth bounds then reject most of what lies behind (the light comes last), and
+  // subtraction empties a wholly shadowed light sooner (10.2 s -> 7.6 s for the beams of
+  // a 128^2 cow render without `neighbors`).
   auto nearest = [&](std::int64_t i) { return std::min({tri[9 * i + 2], tri[9 * i + 5], tri[9 * i + 8]}); };
   thread_local std::vector<std::pair<double, std::int64_t>> keyed;
   keyed.resize(std::size_t(n));
@@ -685,7 +826,7 @@ void run_beam(const ShadowInputs& in, const ShadowBeams& beams, std::int64_t bi,
   for (std::int64_t i = 0; i < n; ++i) order[std::size_t(i)] = keyed[std::size_t(i)].second;
   if (subtracting) {
     // Every occluder lies wholly in front of the light's plane: the visible light is the
-    // light minus the occluders' outlines, whatever their depths.
+    // light minus the occluders' union, whatever their depths.
     for (std::int64_t i = 0; i < n; ++i)
       if (role[i] == kRoleLight) engine.insert(i);
     engine.drop_uncovered();
@@ -726,6 +867,14 @@ void run_beam(const ShadowInputs& in, const ShadowBeams& beams, std::int64_t bi,
   };
   for (const VisiblePolygon& poly : engine.tree().polygons()) {
     if (poly.node < 0 || poly.owner < 0 || labels[poly.owner] == 0 || labels[poly.owner] > in.num_faces) continue;
+    if (!inner_occluders.empty()) {  // inside the occluders' union, or wholly outside it
+      Point q;
+      if (!interior_point3(poly.ring, q)) continue;
+      bool covered = false;
+      for (const InnerOccluder& t : inner_occluders)
+        if ((covered = t.covers(q))) break;
+      if (covered) continue;
+    }
     for (const Vertex& vx : poly.ring) {
       const double X = cx + to_double(vx.p.x) * hx, Y = cy + to_double(vx.p.y) * hy;
       for (int c = 0; c < 3; ++c) res.directions.push_back(a[c] + X * u[c] + Y * v[c]);

@@ -31,6 +31,12 @@
 //        faces go into the engine, the uncovered window is dropped, and each occluder's
 //        outline is cut out (Vectorizer::subtract), with no depth tests, until nothing is
 //        left. Any order gives the same result.
+//        With `neighbors`, only the occluders along the outline of the occluders' union
+//        are cut out (occluder_outline in shadow_beams.cpp: a face whose three neighbours
+//        are occluders projected with its own winding lies inside the union, away from
+//        its boundary), and each piece of light left is dropped when one of the other
+//        occluders covers a point inside it: its interior meets no outline, so it lies
+//        wholly inside the union or wholly outside.
 //      - depths (otherwise): every piece is vectorized, nearest first (the result does not
 //        depend on the order; the speed does: 3.7x under the spot cow), each occluder
 //        with a label of its own, stopped once all that is visible is nearer than the rest.
@@ -73,6 +79,12 @@ struct ShadowInputs {
   // lies wholly between the point and a planar light's plane, its faces seen from the
   // front are left out of the beam: half the occluders, the same shadow.
   const std::int64_t* closed = nullptr;
+  // Optional [F][3]: the face across edge j (corner j -> j + 1) of each face, wound the
+  // other way along it (torchvec/mesh_adjacency.py), or -1 (a boundary, non-manifold or
+  // inconsistently wound edge). With it the subtraction path cuts out only the occluders
+  // along the outline of their union (see occluder_outline below) and tests what is left
+  // of the light against the rest: the same polygons from far fewer cuts.
+  const std::int64_t* neighbors = nullptr;
 };
 
 // Stage 1 result, one entry per beam (ordered by point, then light).
@@ -109,7 +121,8 @@ struct ShadowPolygons {
   std::vector<std::int64_t> piece_beam;  // [Q]
 };
 
-// hit_offsets [B + 1] / hit_indices: the faces meeting each beam's frustum.
+// hit_offsets [B + 1] / hit_indices: the faces meeting each beam's frustum; with
+// in.closed, beams.far must be filled (the depth those faces reach).
 // subtract: where the light is planar and every occluder lies wholly in front of its
 // plane (the usual case), subtract the occluders' outlines from the light instead of
 // resolving depths (Vectorizer::subtract): the same polygons up to ties, found faster;

@@ -69,13 +69,23 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tenso
     const at::Tensor& triangles, const at::Tensor& emitter, const at::Tensor& points, const at::Tensor& normals,
     const at::Tensor& own_face, const at::Tensor& beam_point, const at::Tensor& beam_light, const at::Tensor& frame,
     const at::Tensor& window, const at::Tensor& hull, const at::Tensor& hull_size, const at::Tensor& near,
-    const at::Tensor& hit_offsets, const at::Tensor& hit_indices, bool subtract, const c10::optional<at::Tensor>& closed) {
+    const at::Tensor& hit_offsets, const at::Tensor& hit_indices, bool subtract, const c10::optional<at::Tensor>& closed,
+    const c10::optional<at::Tensor>& neighbors, const c10::optional<at::Tensor>& far) {
   tv::ShadowInputs in = shadow_inputs(triangles, emitter, points, normals, own_face);
   if (closed.has_value()) {
     check_cpu_contiguous(*closed, at::kLong, "closed");
     TORCH_CHECK_VALUE(closed->dim() == 1 && closed->size(0) == in.num_faces, "closed must have shape [", in.num_faces,
                       "]");
     in.closed = closed->data_ptr<std::int64_t>();
+  }
+  if (neighbors.has_value()) {
+    check_cpu_contiguous(*neighbors, at::kLong, "neighbors");
+    TORCH_CHECK_VALUE(neighbors->dim() == 2 && neighbors->size(0) == in.num_faces && neighbors->size(1) == 3,
+                      "neighbors must have shape [", in.num_faces, ", 3]");
+    in.neighbors = neighbors->data_ptr<std::int64_t>();
+    for (std::int64_t k = 0; k < 3 * in.num_faces; ++k)
+      TORCH_CHECK_VALUE(in.neighbors[k] >= -1 && in.neighbors[k] < in.num_faces,
+                        "neighbors values must be -1 or a face index in [0, ", in.num_faces, ")");
   }
   check_cpu_contiguous(beam_point, at::kLong, "beam_point");
   check_cpu_contiguous(beam_light, at::kLong, "beam_light");
@@ -97,6 +107,12 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tenso
                     "hull must have shape [", n, ", ", tv::kMaxWindowHull, ", 2]");
   TORCH_CHECK_VALUE(hull_size.dim() == 1 && hull_size.size(0) == n, "hull_size must have shape [", n, "]");
   TORCH_CHECK_VALUE(near.dim() == 1 && near.size(0) == n, "near must have shape [", n, "]");
+  // The closed-mesh count needs the depth the candidates reach (shadow_beams.h).
+  TORCH_CHECK_VALUE(!closed.has_value() || far.has_value(), "far is required with closed");
+  if (far.has_value()) {
+    check_cpu_contiguous(*far, at::kDouble, "far");
+    TORCH_CHECK_VALUE(far->dim() == 1 && far->size(0) == n, "far must have shape [", n, "]");
+  }
   {
     const std::int64_t* hs = hull_size.data_ptr<std::int64_t>();
     for (std::int64_t b = 0; b < n; ++b)
@@ -123,6 +139,7 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tenso
   beams.hull.assign(hull.data_ptr<double>(), hull.data_ptr<double>() + 2 * tv::kMaxWindowHull * n);
   beams.hull_size.assign(hull_size.data_ptr<std::int64_t>(), hull_size.data_ptr<std::int64_t>() + n);
   beams.near.assign(near.data_ptr<double>(), near.data_ptr<double>() + n);
+  if (far.has_value()) beams.far.assign(far->data_ptr<double>(), far->data_ptr<double>() + n);
   tv::ShadowPolygons out;
   tv::shadow_beam_polygons(in, beams, ho, hi, subtract, out);
   const std::int64_t v = std::int64_t(out.directions.size() / 3), p = std::int64_t(out.beam.size());
@@ -143,7 +160,7 @@ TORCH_LIBRARY_FRAGMENT(torchvec, m) {
   m.def(
       "shadow_beam_polygons(Tensor triangles, Tensor emitter, Tensor points, Tensor normals, Tensor own_face, "
       "Tensor beam_point, Tensor beam_light, Tensor frame, Tensor window, Tensor hull, Tensor hull_size, Tensor near, "
-      "Tensor hit_offsets, Tensor hit_indices, bool subtract=True, Tensor? closed=None) -> (Tensor directions, Tensor offsets, Tensor beam, Tensor face, Tensor provenance, "
+      "Tensor hit_offsets, Tensor hit_indices, bool subtract=True, Tensor? closed=None, Tensor? neighbors=None, Tensor? far=None) -> (Tensor directions, Tensor offsets, Tensor beam, Tensor face, Tensor provenance, "
       "Tensor pieces, Tensor piece_beam)");
 }
 

@@ -1,0 +1,162 @@
+"""Tests of torchvec.mesh_adjacency (edge neighbours) and of their use by shadow beams:
+cutting out only the occluders along the outline of their union, and point-testing what
+is left of the light against the others, must give the same light as cutting out all."""
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+
+from test_shadow_beams import UP, box, irradiance, quad
+from torchvec import SceneBVH
+from torchvec.closed_meshes import closed_surface_ids
+from torchvec.mesh_adjacency import face_neighbors
+from torchvec.shadow_beams import visible_light_polygons
+
+F64 = torch.float64
+
+
+def brute_neighbors(tri: np.ndarray) -> np.ndarray:
+    """The neighbour table by exhaustive search over corner tuples (the oracle)."""
+    keys = [tuple(map(tuple, t)) for t in tri]
+    uses = {}
+    for f, k in enumerate(keys):
+        if len(set(k)) < 3:
+            continue  # degenerate faces are ignored
+        for j in range(3):
+            uses.setdefault((k[j], k[(j + 1) % 3]), []).append(f)
+    out = np.full((len(keys), 3), -1)
+    for f, k in enumerate(keys):
+        if len(set(k)) < 3:
+            continue
+        for j in range(3):
+            a, b = k[j], k[(j + 1) % 3]
+            same, rev = uses.get((a, b), []), uses.get((b, a), [])
+            if len(same) == 1 and len(rev) == 1:
+                out[f, j] = rev[0]
+    return out
+
+
+def sphere(center, radius, subdivisions=2):
+    m = trimesh.creation.icosphere(subdivisions=subdivisions, radius=radius)
+    return torch.tensor(m.vertices[m.faces] + np.asarray(center), dtype=F64)
+
+
+def terrain(x0, x1, y0, y1, z, n, seed, amplitude=0.05):
+    """An open, bumpy n x n grid at height ~z, wound to face down (towards the ground)."""
+    rng = np.random.default_rng(seed)
+    xs, ys = np.linspace(x0, x1, n + 1), np.linspace(y0, y1, n + 1)
+    h = z + amplitude * rng.standard_normal((n + 1, n + 1))
+    p = lambda i, j: [xs[i], ys[j], h[i, j]]  # noqa: E731
+    faces = []
+    for i in range(n):
+        for j in range(n):
+            a, b, c, d = p(i, j), p(i + 1, j), p(i + 1, j + 1), p(i, j + 1)
+            faces += [[a, c, b], [a, d, c]]
+    return torch.tensor(faces, dtype=F64)
+
+
+def test_neighbors_of_a_cube_and_a_sphere_match_brute_force():
+    for tri in (box(0, 1, 0, 1, 0, 1), sphere([0, 0, 0], 1.0, 1)):
+        nb = face_neighbors(tri)
+        assert (nb >= 0).all()  # closed and consistently wound
+        np.testing.assert_array_equal(nb.numpy(), brute_neighbors(tri.numpy()))
+
+
+def test_neighbors_of_boundaries_fins_flips_and_degenerate_faces():
+    grid = terrain(0, 1, 0, 1, 0.0, 3, seed=0)
+    fin = torch.tensor([[grid[0, 0].tolist(), grid[0, 1].tolist(), [0.3, 0.3, 1.0]]], dtype=F64)  # a third face on an edge
+    flipped = grid[5:6].flip(1)  # the same face wound the other way: edges used twice one way
+    needle = torch.tensor([[grid[7, 0].tolist(), grid[7, 0].tolist(), grid[7, 1].tolist()]], dtype=F64)
+    tri = torch.cat([grid, fin, flipped, needle])
+    nb = face_neighbors(tri)
+    np.testing.assert_array_equal(nb.numpy(), brute_neighbors(tri.numpy()))
+    assert (nb[-1] == -1).all() and (nb[grid.shape[0]] == -1).any()
+    assert face_neighbors(torch.zeros(0, 3, 3, dtype=F64)).shape == (0, 3)
+
+
+def _light(tris, emitter, pts, normals, own, **kw):
+    pts = torch.as_tensor(pts, dtype=F64).reshape(-1, 3)
+    nrm = torch.as_tensor(normals, dtype=F64).reshape(-1, 3).expand_as(pts).contiguous()
+    own = torch.full((pts.shape[0],), -1) if own is None else torch.as_tensor(own)
+    return irradiance(visible_light_polygons(tris, emitter, pts, nrm, own, **kw), nrm), nrm
+
+
+def _scene(seed):
+    # A quad light over a ground; between them closed spheres (one big enough for an
+    # umbra) and a box (many inner faces), an open bumpy sheet through the big sphere, and
+    # a small sphere poking through the sheet.
+    rng = np.random.default_rng(seed)
+    light = quad(-1, 1, -1, 1, 3.0)
+    objects = [light, sphere(rng.uniform(-0.1, 0.1, 3) + [0, 0, 1.9], 0.9, 3),
+               sphere(rng.uniform(-0.6, 0.6, 3) + [0, 0, 0.6], 0.3, 2), box(0.3, 0.8, -0.7, -0.2, 1.8, 2.2),
+               terrain(-0.8, 0.2, -0.2, 0.9, 2.4, 8, seed), sphere([-0.3, 0.35, 2.4], 0.2, 2)]
+    tris = torch.cat(objects)
+    sizes = np.cumsum([0] + [o.shape[0] for o in objects])
+    emitter = torch.tensor([0, 0] + [-1] * (tris.shape[0] - 2))
+    return tris, emitter, closed_surface_ids(tris, torch.tensor(sizes))
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_outline_gives_the_same_light_as_every_occluder(seed):
+    tris, emitter, closed = _scene(seed)
+    rng = np.random.default_rng(100 + seed)
+    pts = np.c_[np.r_[rng.uniform(-1.6, 1.6, (110, 2)), rng.uniform(-0.1, 0.1, (10, 2))], np.zeros(120)]
+    bvh, nb = SceneBVH(tris), face_neighbors(tris)
+    full, _ = _light(tris, emitter, pts, UP, None, bvh=bvh)
+    for kw in (dict(neighbors=nb), dict(neighbors=nb, closed=closed)):
+        outline, _ = _light(tris, emitter, pts, UP, None, bvh=bvh, **kw)
+        assert torch.allclose(outline, full, rtol=0, atol=1e-11), (outline - full).abs().max()
+    # Umbrae, penumbrae and full light all occur.
+    assert float((full == 0).sum()) >= 3 and float((full > 0).sum()) >= 60
+    assert float(((full > 1e-4) & (full < full.max() - 1e-4)).sum()) >= 20
+
+
+def test_outline_from_points_on_the_occluders():
+    # Points on the spheres' and the sheet's own faces: the own face is left out of the
+    # beam, so its neighbours lie along an outline and are cut out. Some points on the
+    # small sphere lie inside the big one, close to the light: cube-face beams, whose axes
+    # need not meet the light. The closed-mesh count along such an axis used to miss the
+    # big sphere's crossings beyond the beam's depth range and let light in (0.022).
+    tris, emitter, closed = _scene(7)
+    rng = np.random.default_rng(9)
+    faces = torch.tensor(rng.integers(2, tris.shape[0], 80))
+    t = tris[faces].numpy()
+    bary = rng.dirichlet([1.0, 1.0, 1.0], 80)
+    pts = np.einsum("nk,nkc->nc", bary, t)
+    n = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    full, _ = _light(tris, emitter, pts, n, faces)
+    assert float(full.max()) > 0.0 and float((full == 0).sum()) >= 2
+    for kw in (dict(closed=closed), dict(neighbors=face_neighbors(tris), closed=closed)):
+        outline, _ = _light(tris, emitter, pts, n, faces, **kw)
+        assert torch.allclose(outline, full, rtol=0, atol=1e-11), (outline - full).abs().max()
+
+
+def test_outline_gradients_match_every_occluder():
+    tris0, emitter, closed = _scene(3)
+    rng = np.random.default_rng(4)
+    pts = torch.tensor(np.c_[rng.uniform(-1.0, 1.0, (16, 2)), np.zeros(16)], dtype=F64)
+    weights = torch.arange(1, 17, dtype=F64)
+    _, vid = torch.unique(tris0.reshape(-1, 3), dim=0, return_inverse=True)
+    grads = []
+    for kw in (dict(neighbors=face_neighbors(tris0)), {}):
+        tris = tris0.clone().requires_grad_(True)
+        e, _ = _light(tris, emitter, pts, UP, None, **kw)
+        (e * weights).sum().backward()
+        # Per mesh vertex: an outline edge's gradient may land on either face's copy of it.
+        grads.append(torch.zeros(int(vid.max()) + 1, 3, dtype=F64).index_add(0, vid, tris.grad.reshape(-1, 3)))
+    assert float(grads[1].abs().max()) > 1e-3
+    torch.testing.assert_close(grads[0], grads[1], rtol=1e-8, atol=1e-11)
+
+
+def test_neighbors_argument_is_validated():
+    light = quad(-1, 1, -1, 1, 2.0)
+    pts, nrm, own = torch.zeros(1, 3, dtype=F64), torch.tensor([UP], dtype=F64), torch.tensor([-1])
+    emitter = torch.tensor([0, 0])
+    with pytest.raises(TypeError, match="neighbors"):
+        visible_light_polygons(light, emitter, pts, nrm, own, neighbors=torch.zeros(2, 3))
+    with pytest.raises(ValueError, match="neighbors"):
+        visible_light_polygons(light, emitter, pts, nrm, own, neighbors=torch.zeros(3, 3, dtype=torch.int64))
+    with pytest.raises(ValueError, match="neighbors"):
+        visible_light_polygons(light, emitter, pts, nrm, own, neighbors=torch.full((2, 3), 5, dtype=torch.int64))

@@ -1,0 +1,59 @@
+"""Edge adjacency of triangle soups, for shadow beams (torchvec.shadow_beams).
+
+Two faces are neighbours across an edge when, after welding corners at equal positions,
+one runs along it one way (corner ``j`` to ``j + 1``) and the other the opposite way, and
+no other face uses that edge: the edge is manifold and consistently wound. Such a pair,
+projected from a point that sees both from the same side, lies on opposite sides of the
+shared edge, so the edge is inside the pair's union; shadow beams use this to cut out only
+the occluders along the outline of their union (``csrc/core/shadow_beams.cpp``).
+"""
+
+from __future__ import annotations
+
+import torch
+
+__all__ = ["face_neighbors"]
+
+
+def face_neighbors(triangles: torch.Tensor) -> torch.Tensor:
+    """int64 ``[F, 3]``: the face across edge ``j`` (corner ``j`` -> ``j + 1``) of each face.
+
+    -1 where the edge is a boundary, joins more than two faces, or is used twice in the
+    same direction (inconsistent winding). Degenerate faces (two equal corners) have -1
+    everywhere and count for no edge: they cover nothing. Welding is exact: corners are
+    the same vertex only at equal coordinates.
+
+    Args:
+        triangles: float ``[F, 3, 3]`` (detached here); faces of any number of objects
+            (an edge shared by two objects joins them like any other).
+
+    Returns:
+        The ``neighbors`` argument of :func:`torchvec.shadow_beams.visible_light_polygons`.
+    """
+    tri = triangles.detach()
+    num_faces = tri.shape[0]
+    out = torch.full((num_faces, 3), -1, dtype=torch.int64)
+    if num_faces == 0:
+        return out
+    _, vid = torch.unique(tri.reshape(-1, 3), dim=0, return_inverse=True)
+    vid = vid.reshape(num_faces, 3)
+    n = int(vid.max()) + 1
+    a, b = vid, vid[:, [1, 2, 0]]
+    directed = (a * n + b).reshape(-1)
+    reverse = (b * n + a).reshape(-1)
+    degenerate = ((a == b).any(1)).repeat_interleave(3)
+    # Keys of degenerate faces never match (a -1 key per slot: unique, negative).
+    slot = torch.arange(3 * num_faces)
+    directed = torch.where(degenerate, -1 - slot, directed)
+    order = torch.argsort(directed)
+    keys = directed[order]
+    uniq, counts = torch.unique_consecutive(keys, return_counts=True)
+    # Each directed edge must be used once, and its reverse once.
+    first = torch.searchsorted(keys, reverse)
+    found = (first < keys.shape[0]) & (keys[first.clamp_max(keys.shape[0] - 1)] == reverse)
+    count_of = counts[torch.searchsorted(uniq, directed)]
+    rev_count = torch.zeros_like(count_of)
+    rev_count[found] = counts[torch.searchsorted(uniq, reverse[found])]
+    ok = found & (count_of == 1) & (rev_count == 1) & ~degenerate
+    partner = order[first.clamp_max(keys.shape[0] - 1)] // 3
+    return torch.where(ok, partner, -1).reshape(num_faces, 3)
