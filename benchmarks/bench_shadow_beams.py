@@ -10,8 +10,10 @@ test). Cases:
   where the cow shadows itself.
 
 Each case runs every occlusion path (``--modes``): ``depth`` (the full engine, depths
-resolved), ``subtract`` (occluders' outlines cut out of the planar light) and
-``subtract+closed`` (also leaving out the closed cow's far layer: the renderer's default).
+resolved), ``subtract`` (occluders' outlines cut out of the planar light),
+``subtract+closed`` (also leaving out the closed cow's far layer) and
+``subtract+closed+outline`` (cutting out only the occluders along the outline of their union,
+``torchvec.mesh_adjacency``: the renderer's default).
 
 For each case, path and thread count (OMP_NUM_THREADS=1 and 2, one subprocess each, since the
 OpenMP team size is fixed at start-up) it reports the best of ``--repeats`` runs: wall and
@@ -42,7 +44,8 @@ SPOT = ROOT / "torchvec" / "data" / "meshes" / "spot.obj"
 
 
 # visible_light_polygons keyword arguments of each occlusion path (closed: filled in per scene).
-MODES = {"depth": dict(subtract=False), "subtract": dict(subtract=True), "subtract+closed": dict(subtract=True, closed=True)}
+MODES = {"depth": dict(subtract=False), "subtract": dict(subtract=True), "subtract+closed": dict(subtract=True, closed=True),
+         "subtract+closed+outline": dict(subtract=True, closed=True, neighbors=True)}
 
 
 def _parse_args(argv=None):
@@ -53,8 +56,9 @@ def _parse_args(argv=None):
     p.add_argument("--cases", nargs="+", default=["ground", "cow"], choices=["ground", "cow"])
     p.add_argument("--out", type=Path, default=RESULTS, help="JSON output")
     p.add_argument("--modes", nargs="+", default=list(MODES), choices=list(MODES),
-                   help="occlusion paths to time: the full depth engine, subtraction from the planar light, and "
-                        "subtraction with the closed cow's far layer left out (the renderer's default)")
+                   help="occlusion paths to time: the full depth engine, subtraction from the planar light, "
+                        "subtraction with the closed cow's far layer left out, and that with only the occluders "
+                        "along the union's outline cut out (the renderer's default)")
     p.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     return p.parse_args(argv)
 
@@ -114,6 +118,7 @@ def _worker(args) -> dict:
 
     import torchvec.shadow_beams as sb
     from torchvec.closed_meshes import closed_surface_ids
+    from torchvec.mesh_adjacency import face_neighbors
     from torchvec.scene_bvh import SceneBVH
 
     torch.set_num_threads(int(os.environ.get("OMP_NUM_THREADS", "1")))
@@ -139,6 +144,7 @@ def _worker(args) -> dict:
         beams = int(point.shape[0])
         cand = (hits.offsets[1:] - hits.offsets[:-1]).double()
         closed = closed_surface_ids(tris, torch.tensor([0, tris.shape[0] - 4, tris.shape[0]]))
+        neighbors = face_neighbors(tris)
         us = 1e6 / max(beams, 1)
         out[case] = dict(points=args.points, beams=beams,
                          candidates_per_beam=dict(mean=float(cand.mean()), median=float(cand.median()),
@@ -149,6 +155,8 @@ def _worker(args) -> dict:
                 kw = dict(MODES[mode])
                 if kw.get("closed"):
                     kw["closed"] = closed
+                if kw.get("neighbors"):
+                    kw["neighbors"] = neighbors
                 engine_time[:] = [0.0, 0.0]
                 w0, c0 = time.perf_counter(), time.process_time()
                 lp = sb.visible_light_polygons(tris, emitter, pts, nrm, own, bvh=bvh, **kw)

@@ -188,6 +188,7 @@ def shade_members(
     member_group: torch.Tensor,
     member_face: torch.Tensor,
     camera_origin: torch.Tensor,
+    member_normals: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """Reflected radiance ``[M, 3]`` of member faces, each shaded at its group's point.
 
@@ -197,6 +198,17 @@ def shade_members(
         own_face: int64 ``[G]`` the representative face of each group (not in its beams).
         member_group: int64 ``[M]`` group of each member; member_face: int64 ``[M]`` its face.
         camera_origin: float ``[3]``, for the view direction.
+        member_normals: optional float64 ``[M, 3]`` unit oriented normals of the members'
+            faces. Diffuse members are then shaded with their own normal (below), not
+            their group's.
+
+    Diffuse members with their own normal: Lambert's contour formula is linear in the
+    normal, ``E(n) = n . F`` with F the vector form factor of the visible light, as long as
+    the light lies above the horizon of ``n``. So each group gets F (per colour) and each
+    member ``n_m . F``: exact for the group's visible light, wherever the member's normal
+    differs from the founder's (a faceted surface: several faces in one pixel). A member
+    tilted so far that some light vertex could fall below its horizon (tilt above the
+    light's lowest elevation over the group's horizon) keeps the group's ``n . F``.
 
     Returns:
         float64 ``[M, 3]``: ``L_o`` of each member with its own material parameters.
@@ -221,8 +233,12 @@ def shade_members(
         # Counter-clockwise seen from the point: the signed form factor is negative.
         form = -polygon_irradiance(local, light.offsets)  # [P]
         irradiance = torch.zeros(num_groups, 3, dtype=torch.float64).index_add(0, light.point, form.unsqueeze(1) * emitted)
-        mf = member_face[diffuse]
-        out = out.index_add(0, diffuse, table.albedo[mf] * irradiance[member_group[diffuse]])
+        mf, mg = member_face[diffuse], member_group[diffuse]
+        member_irradiance = irradiance[mg]
+        if member_normals is not None:
+            member_irradiance = _own_normal_irradiance(local, light, form, emitted, frame, member_normals[diffuse], mg,
+                                                       member_irradiance)
+        out = out.index_add(0, diffuse, table.albedo[mf] * member_irradiance)
 
     glossy = (kind == GGX).nonzero().squeeze(1)
     if glossy.numel():
@@ -250,6 +266,31 @@ def shade_members(
     return out
 
 
+def _own_normal_irradiance(local, light, form_z, emitted, frame, normals, group, fallback):
+    """Irradiance ``[M, 3]`` of members with unit normals ``normals [M, 3]`` (world) from
+    their groups' light polygons (``local``: vertex directions in each group's frame),
+    ``n . F`` where every light vertex is above the member's horizon, else ``fallback``
+    (see :func:`shade_members`)."""
+    num_groups = frame.shape[0]
+    # The other two components of F: Lambert's formula with the axes turned (a cyclic
+    # permutation keeps cross products), unclipped (already clipped to the group's horizon).
+    fx = -polygon_irradiance(local[:, [1, 2, 0]], light.offsets, clip=False)
+    fy = -polygon_irradiance(local[:, [2, 0, 1]], light.offsets, clip=False)
+    vector = torch.stack([fx, fy, form_z], 1)  # [P, 3] in the group's frame
+    per_group = torch.zeros(num_groups, 3, 3, dtype=torch.float64).index_add(
+        0, light.point, vector.unsqueeze(2) * emitted.unsqueeze(1))  # [G, axis, colour]
+    n_local = torch.einsum("mij,mj->mi", frame[group], normals)
+    # Lowest elevation of the group's light vertices (unit directions) over its horizon.
+    counts = light.offsets[1:] - light.offsets[:-1]
+    vpoint = torch.repeat_interleave(light.point, counts, output_size=local.shape[0])
+    lowest = torch.ones(num_groups, dtype=torch.float64).scatter_reduce(
+        0, vpoint, local[:, 2].detach(), reduce="amin")
+    tilt_sin = (1.0 - n_local[:, 2].detach().clamp(-1.0, 1.0) ** 2).clamp_min(0.0).sqrt()
+    above = (n_local[:, 2].detach() > 0.0) & (tilt_sin <= lowest[group])
+    own = torch.einsum("mi,mic->mc", n_local, per_group[group])
+    return torch.where(above.unsqueeze(1), own, fallback)
+
+
 def _shade_cells(table, verts, offsets, rows, pixel, face, oriented, camera, origin, width, height, num_pixels, k):
     """Reflected radiance ``[num_pixels, 3]`` of the pieces ``rows`` (in pixels ``pixel``,
     of faces ``face``), each cut along its pixel's ``k x k`` sub-grid and shaded per cell group."""
@@ -269,7 +310,7 @@ def _shade_cells(table, verts, offsets, rows, pixel, face, oriented, camera, ori
     if not bool(ok.all()):
         seed_points, _ = lift_to_planes(seed_centroid, tris[rep], camera)
         points = torch.where(ok.unsqueeze(1), points, seed_points)
-    radiance = shade_members(table, points, oriented[rep], rep, groups.entry_group, s_face, origin)
+    radiance = shade_members(table, points, oriented[rep], rep, groups.entry_group, s_face, origin, oriented[s_face])
     pixel_area = (2.0 / width) * (2.0 / height)
     return out.index_add(0, pixel[src], (area / pixel_area).unsqueeze(1) * radiance)
 
@@ -333,7 +374,8 @@ def render_direct(scene, *, tile: int = 16, split_penetrating: bool = True, refi
                 # the founder piece's own centroid is on the face, so its ray always hits.
                 seed_points, _ = lift_to_planes(seed_centroid, tris[rep], camera)
                 points = torch.where(ok.unsqueeze(1), points, seed_points)
-            radiance = shade_members(table, points, oriented[rep], rep, groups.entry_group, e_face, origin)
+            radiance = shade_members(table, points, oriented[rep], rep, groups.entry_group, e_face, origin,
+                                     oriented[e_face])
             contribution = weight[shaded].unsqueeze(1) * radiance
             color = color.index_add(0, e_pixel, contribution)
             if refine > 0.0:

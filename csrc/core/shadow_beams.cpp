@@ -700,7 +700,11 @@ void run_beam(const ShadowInputs& in, const ShadowBeams& beams, std::int64_t bi,
     const double area2 = std::fabs(e1x * e2y - e1y * e2x);
     const double size2 = std::max(e1x * e1x + e1y * e1y, e2x * e2x + e2y * e2y);
     if (!(area2 > kDegenerateRelArea * size2)) return;
-    if (separated(xyz, win, k)) return;  // misses the light's outline: the engine would drop it
+    // Misses the light's outline: the engine would drop it. The window lies in [-1, 1]^2,
+    // so a triangle beside that square misses it (the common case, and a cheap test).
+    const double x0 = std::min({xyz[0][0], xyz[1][0], xyz[2][0]}), x1 = std::max({xyz[0][0], xyz[1][0], xyz[2][0]});
+    const double y0 = std::min({xyz[0][1], xyz[1][1], xyz[2][1]}), y1 = std::max({xyz[0][1], xyz[1][1], xyz[2][1]});
+    if (x1 < -1.0 || x0 > 1.0 || y1 < -1.0 || y0 > 1.0 || separated(xyz, win, k)) return;
     for (int j = 0; j < 3; ++j) tri.insert(tri.end(), xyz[j], xyz[j] + 3);
     for (int j = 0; j < 3; ++j) rel.insert(rel.end(), d[j], d[j] + 3);
     labels.push_back(label);
@@ -740,10 +744,6 @@ void run_beam(const ShadowInputs& in, const ShadowBeams& beams, std::int64_t bi,
     const std::int64_t f = hits[h];
     if (f == own) continue;
     const double* vf = in.triangles + 9 * f;
-    const int side = face_side(vf, p);
-    if (side == 0) continue;
-    if (cull(f, side)) continue;  // the far layer of a closed mesh the point is outside of
-    const std::int64_t label = (in.emitter[f] == l && side > 0) ? f + 1 : 0;
     double d[3][3], z[3];
     int inside = 0;
     for (int j = 0; j < 3; ++j) {
@@ -751,7 +751,11 @@ void run_beam(const ShadowInputs& in, const ShadowBeams& beams, std::int64_t bi,
       z[j] = dot3(a, d[j]);
       inside += z[j] >= near;
     }
-    if (inside == 0) continue;
+    if (inside == 0) continue;  // wholly nearer than the near plane (cheapest test first)
+    const int side = face_side(vf, p);
+    if (side == 0) continue;
+    if (cull(f, side)) continue;  // the far layer of a closed mesh the point is outside of
+    const std::int64_t label = (in.emitter[f] == l && side > 0) ? f + 1 : 0;
     auto crossing = [&](int i, int k, double* out) {  // edge i -> k meets z = near (z[i], z[k] on both sides)
       const double t = (near - z[i]) / (z[k] - z[i]);
       for (int c = 0; c < 3; ++c) out[c] = d[i][c] + t * (d[k][c] - d[i][c]);

@@ -1,0 +1,81 @@
+"""Diffuse members shaded with their own normal from their group's light polygons
+(torchvec.direct._own_normal_irradiance): ``n . F`` must equal Lambert's formula evaluated
+in the member's own frame wherever the light lies above the member's horizon, and fall
+back to the group's value where it might not."""
+
+import math
+
+import torch
+
+from test_shadow_beams import quad
+from torchvec.direct import _own_normal_irradiance
+from torchvec.shading import polygon_irradiance, shading_frame
+from torchvec.shadow_beams import visible_light_polygons
+
+F64 = torch.float64
+
+
+def _group_light(points):
+    light = quad(-0.6, 0.4, -0.3, 0.5, 1.0)
+    emitter = torch.tensor([0, 0])
+    up = torch.tensor([[0.0, 0.0, 1.0]], dtype=F64).expand(points.shape[0], 3).contiguous()
+    lp = visible_light_polygons(light, emitter, points, up, torch.full((points.shape[0],), -1))
+    frame, _ = shading_frame(up, torch.tensor([0.3, 0.1, 1.0], dtype=F64).expand_as(up))
+    counts = lp.offsets[1:] - lp.offsets[:-1]
+    vpoint = torch.repeat_interleave(lp.point, counts)
+    local = torch.einsum("vij,vj->vi", frame[vpoint], lp.directions)
+    return lp, frame, local
+
+
+def _tilted(angles_deg, azimuths_deg):
+    a, b = torch.deg2rad(torch.tensor(angles_deg, dtype=F64)), torch.deg2rad(torch.tensor(azimuths_deg, dtype=F64))
+    return torch.stack([torch.sin(a) * torch.cos(b), torch.sin(a) * torch.sin(b), torch.cos(a)], 1)
+
+
+def test_member_normal_matches_lambert_in_its_own_frame():
+    points = torch.tensor([[0.0, 0.0, 0.0], [0.3, -0.2, 0.1]], dtype=F64)
+    lp, frame, local = _group_light(points)
+    emitted = torch.tensor([[1.0, 2.0, 3.0]], dtype=F64).expand(len(lp), 3)
+    form_z = -polygon_irradiance(local, lp.offsets)
+    normals = _tilted([0.0, 10.0, 25.0, 5.0], [0.0, 40.0, 200.0, 300.0])
+    group = torch.tensor([0, 0, 1, 1])
+    fallback = torch.full((4, 3), -1.0, dtype=F64)
+    got = _own_normal_irradiance(local, lp, form_z, emitted, frame, normals, group, fallback)
+    # Exact: Lambert's formula in each member's own frame, for its group's polygons.
+    for m in range(4):
+        own = lp.point == group[m]
+        f, _ = shading_frame(normals[m:m + 1], torch.tensor([[1.0, 0.0, 0.0]], dtype=F64))
+        rows = torch.repeat_interleave(own, lp.offsets[1:] - lp.offsets[:-1])
+        offs = torch.cat([torch.zeros(1, dtype=torch.int64), torch.cumsum((lp.offsets[1:] - lp.offsets[:-1])[own], 0)])
+        e = -polygon_irradiance(lp.directions[rows] @ f[0].T, offs, clip=False)
+        want = (e.unsqueeze(1) * emitted[own]).sum(0)
+        torch.testing.assert_close(got[m], want, rtol=1e-12, atol=1e-14)
+    assert not torch.allclose(got[1], got[0])  # the tilt matters
+
+
+def test_member_tilted_past_the_light_keeps_the_group_value():
+    points = torch.tensor([[0.0, 0.0, 0.0]], dtype=F64)
+    lp, frame, local = _group_light(points)
+    lowest = float(local[:, 2].min())  # sine of the light's lowest elevation over the horizon
+    tilt = math.degrees(math.asin(lowest))
+    normals = _tilted([tilt - 1.0, tilt + 1.0, 120.0], [0.0, 0.0, 0.0])
+    fallback = torch.full((3, 3), 7.0, dtype=F64)
+    got = _own_normal_irradiance(local, lp, -polygon_irradiance(local, lp.offsets),
+                                 torch.ones(len(lp), 3, dtype=F64), frame, normals, torch.zeros(3, dtype=torch.int64),
+                                 fallback)
+    assert (got[0] != 7.0).all() and (got[1:] == 7.0).all()
+
+
+def test_gradcheck_through_directions_and_normals():
+    points = torch.tensor([[0.05, 0.02, 0.0]], dtype=F64)
+    lp, frame, local = _group_light(points)
+    local = local.detach().requires_grad_(True)
+    normals = _tilted([8.0, 15.0], [30.0, 250.0]).requires_grad_(True)
+    emitted = torch.tensor([[0.5, 1.0, 2.0]], dtype=F64).expand(len(lp), 3)
+
+    def f(loc, nrm):
+        form_z = -polygon_irradiance(loc, lp.offsets)
+        fallback = torch.zeros(2, 3, dtype=F64)
+        return _own_normal_irradiance(loc, lp, form_z, emitted, frame, nrm, torch.zeros(2, dtype=torch.int64), fallback)
+
+    assert torch.autograd.gradcheck(f, (local, normals))
