@@ -24,8 +24,11 @@ then, against a ``--ref-spp`` (4096) Mitsuba ``direct`` reference:
                 ``--fd-step``; our image is deterministic, so the FD is noise-free).
 
 and, with ``--supersample K`` (4 by default), our own render at K times the size,
-box-filtered: a reference for our error far below Mitsuba's reference noise, against which
-Mitsuba's uncapped equal-time render is compared too.
+box-filtered (with ``--ref-refine``, by default ``Refinement(0.3, 2, 1/3, 8)``): a
+reference for our error far below Mitsuba's reference noise, against which Mitsuba's
+uncapped equal-time render is compared too. ``--refine high`` times and compares our
+``torchvec.HIGH_QUALITY`` setting instead of render's default (both are quality knobs, as
+Mitsuba's spp is: equal time is what makes them comparable).
 
 Paper anchor: Cow (23k triangles, 3 lights) 2.1 s forward, 3.8 s with AD on 16 threads of
 an i9-9900K; issue target: within 2x of that on this 2-core machine, and >= 10x lower RMSE
@@ -34,6 +37,7 @@ than Mitsuba at equal time. Results: ``benchmarks/results/direct.json`` and ``di
 
     python benchmarks/bench_direct.py                     # full run (several minutes)
     python benchmarks/bench_direct.py --size 128 --ref-spp 1024 --subdivide 0   # quick
+    python benchmarks/bench_direct.py --size 128 --threads 2 --no-gradients --refine high   # equal-time RMSE
 """
 
 from __future__ import annotations
@@ -111,12 +115,22 @@ def write_scene(folder: Path, size: int, subdivide: int) -> tuple[Path, int]:
 # --- workers (subprocesses) ---------------------------------------------------------------
 
 
-def worker_torchvec(xml: str, threads: int, out: str, fd_step: float, derivatives: bool, forward_only: bool = False) -> dict:
+def refinement(name: str):
+    """The ``refine`` argument of render for a ``--refine`` / ``--ref-refine`` name."""
+    import torchvec
+
+    return {"default": torchvec.Refinement(), "high": torchvec.HIGH_QUALITY,
+            "reference": torchvec.Refinement(0.3, 2, 1.0 / 3.0, 8)}[name]
+
+
+def worker_torchvec(xml: str, threads: int, out: str, fd_step: float, derivatives: bool, forward_only: bool = False,
+                    refine: str = "default") -> dict:
     import torch
 
     import torchvec
 
     torch.set_num_threads(threads)
+    setting = refinement(refine)
     scene = torchvec.load_mitsuba(xml)
     objects = list(scene.meshes) + list(scene.lights)
     for o in objects:
@@ -125,7 +139,7 @@ def worker_torchvec(xml: str, threads: int, out: str, fd_step: float, derivative
 
     t0 = time.perf_counter()
     with torch.no_grad():
-        image = torchvec.render(scene, mode="direct")
+        image = torchvec.render(scene, mode="direct", refine=setting)
     result["forward_s"] = time.perf_counter() - t0
     if forward_only:
         np.savez(out, image=image.numpy())
@@ -136,7 +150,7 @@ def worker_torchvec(xml: str, threads: int, out: str, fd_step: float, derivative
         o.vertices = v
     w = torch.rand(image.shape, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
     t0 = time.perf_counter()
-    img = torchvec.render(scene, mode="direct")
+    img = torchvec.render(scene, mode="direct", refine=setting)
     (img * w).sum().backward()
     result["forward_backward_s"] = time.perf_counter() - t0
     result["grad_finite"] = bool(all(torch.isfinite(v.grad).all() for v in leaves))
@@ -151,7 +165,7 @@ def worker_torchvec(xml: str, threads: int, out: str, fd_step: float, derivative
 
         def image_at(s):
             light.vertices = v0 + s * up
-            return torchvec.render(scene, mode="direct")
+            return torchvec.render(scene, mode="direct", refine=setting)
 
         t0 = time.perf_counter()
         _, d = torch.autograd.functional.jvp(image_at, (torch.zeros((), dtype=torch.float64),), (torch.ones((), dtype=torch.float64),))
@@ -299,6 +313,10 @@ def main(argv=None) -> None:
     p.add_argument("--supersample", type=int, default=4,
                    help="also render ours at this many times the size and box-filter it: the reference for our "
                         "error, far below Mitsuba's reference noise (0 = skip)")
+    p.add_argument("--refine", choices=("default", "high", "reference"), default="default",
+                   help="our sub-pixel refinement: render's default, torchvec.HIGH_QUALITY, or the reference's")
+    p.add_argument("--ref-refine", choices=("default", "high", "reference"), default="reference",
+                   help="refinement of the supersampled reference (reference: Refinement(0.3, 2, 1/3, 8))")
     p.add_argument("--json", default=str(RESULTS), help="results file")
     p.add_argument("--png", default=str(PNG), help="comparison image")
     p.add_argument("--worker", choices=("torchvec", "mitsuba"), help=argparse.SUPPRESS)
@@ -312,7 +330,7 @@ def main(argv=None) -> None:
 
     if args.worker == "torchvec":
         print(_MARK + json.dumps(worker_torchvec(args.xml, args.threads[0], args.out, args.fd_step, args.derivatives,
-                                                 args.forward_only)))
+                                                 args.forward_only, args.refine)))
         return
     if args.worker == "mitsuba":
         print(_MARK + json.dumps(worker_mitsuba(args.xml, args.out, args.ref_spp, args.seconds, args.jvp_seconds)))
@@ -328,7 +346,7 @@ def main(argv=None) -> None:
             want_d = n == best and not args.no_gradients
             extra = ["--derivatives"] if want_d else []
             r = _run(["--worker", "torchvec", "--xml", str(xml), "--threads", str(n), "--out", str(tmp / f"tv{n}.npz"),
-                      "--fd-step", str(args.fd_step), *extra], env_threads=n)
+                      "--fd-step", str(args.fd_step), "--refine", args.refine, *extra], env_threads=n)
             cases.append(r)
             print(f"torchvec {n} thread(s): forward {r['forward_s']:.2f} s, forward+backward {r['forward_backward_s']:.2f} s"
                   + (f", jvp {r['jvp_s']:.2f} s" if "jvp_s" in r else ""), flush=True)
@@ -341,7 +359,7 @@ def main(argv=None) -> None:
             big.mkdir()
             xml_big, _ = write_scene(big, args.size * k, args.subdivide)
             r = _run(["--worker", "torchvec", "--xml", str(xml_big), "--threads", str(best), "--out", str(tmp / "big.npz"),
-                      "--forward-only"], env_threads=best)
+                      "--forward-only", "--refine", args.ref_refine], env_threads=best)
             img = np.load(tmp / "big.npz")["image"]
             fine = img.reshape(args.size, k, args.size, k, 3).mean((1, 3))
             print(f"torchvec at {k}x the size ({args.size * k}^2), box-filtered: {r['forward_s']:.1f} s", flush=True)

@@ -87,18 +87,20 @@ def test_lambertian_ground_under_square_light_matches_closed_form(request, shado
     np.testing.assert_allclose(img, expect, rtol=1e-10, atol=1e-12)
 
 
-@pytest.mark.parametrize("shadows", [False, True])
-def test_refined_pixels_are_shaded_at_their_sub_cell_centres(request, shadows):
+@pytest.mark.parametrize("shadows,refine,grids", [(False, 1.0, (2, 4, 0.1)), (True, 1.0, (2, 4, 0.1)),
+                                                 (True, torchvec.Refinement(1.0, 3, 0.5, 5), (3, 5, 0.5))])
+def test_refined_pixels_are_shaded_at_their_sub_cell_centres(request, shadows, refine, grids):
     # refine=1: every pixel (all bend here) is cut into 2x2 cells, the most curved tenth
-    # into 4x4, each cell shaded at its centre's ray hit, the pixel their mean: the closed
-    # form at those centres, to rounding.
+    # into 4x4 (or the grids of a Refinement), each cell shaded at its centre's ray hit,
+    # the pixel their mean: the closed form at those centres, to rounding.
     if not shadows:
         request.getfixturevalue("unshadowed")
     cam = down_camera(8, 6)
     albedo, radiance, h, half = (0.8, 0.5, 0.2), (2.0, 3.0, 1.0), 1.0, 0.5
     scene = torchvec.Scene([ground(albedo)], [square_light(half=half, height=h, radiance=radiance)], camera=cam)
-    img = torchvec.render(scene, mode="direct", refine=1.0).reshape(-1, 3).numpy()
+    img = torchvec.render(scene, mode="direct", refine=refine).reshape(-1, 3).numpy()
     centres = pixel_centres(8, 6)
+    coarse, fine, fine_share = grids
 
     def cell_mean(k):
         ff = np.zeros(len(centres))
@@ -110,11 +112,11 @@ def test_refined_pixels_are_shaded_at_their_sub_cell_centres(request, shadows):
                                 for p in pts]) / k ** 2
         return ff[:, None] * np.array(albedo) * np.array(radiance)
 
-    two, four = cell_mean(2), cell_mean(4)
+    two, four = cell_mean(coarse), cell_mean(fine)
     is_two = np.abs(img - two).max(1) <= 1e-10 * np.abs(two).max(1) + 1e-12
     is_four = np.abs(img - four).max(1) <= 1e-10 * np.abs(four).max(1) + 1e-12
     assert (is_two | is_four).all()
-    assert int(is_four.sum()) == 48 // 10 and not (is_two & is_four).any()
+    assert int(is_four.sum()) == int(48 * fine_share) and not (is_two & is_four).any()
     once = torchvec.render(scene, mode="direct", refine=0).reshape(-1, 3).numpy()
     assert np.abs(once - two).max() > 1e-5  # refinement changed the image
 
@@ -143,6 +145,16 @@ def test_refine_is_validated():
     for bad in (-0.1, 1.5, True, "0.1"):
         with pytest.raises(ValueError, match="refine"):
             torchvec.render(scene, mode="direct", refine=bad)
+    for kw, name in ((dict(fraction=2.0), "fraction"), (dict(cells=0), "cells"), (dict(fine_fraction=-1), "fine_fraction"),
+                     (dict(fine_cells=2.5), "fine_cells"), (dict(cells=4, fine_cells=2), "fine_cells")):
+        with pytest.raises(ValueError, match=name):
+            torchvec.Refinement(**kw)
+
+
+def test_renderer_module_passes_refine():
+    scene = torchvec.Scene([ground()], [square_light()], camera=down_camera(4, 4))
+    want = torchvec.render(scene, mode="direct", refine=torchvec.HIGH_QUALITY)
+    torch.testing.assert_close(torchvec.Renderer("direct", refine=torchvec.HIGH_QUALITY)(scene), want)
 
 
 def test_output_dtype_and_shape():

@@ -12,17 +12,20 @@ from .mitsuba_xml import load_mitsuba
 from .projection import ProjectedTriangles, project_scene
 from .render import ProvenanceMismatchWarning, Renderer, RenderResult, render
 from .scene import Mesh, Scene, SceneGeometry
+from .subpixel import HIGH_QUALITY, Refinement
 
 __all__ = [
     "AreaLight",
     "Camera",
     "Conductor",
     "Diffuse",
+    "HIGH_QUALITY",
     "Material",
     "Mesh",
     "PointLight",
     "ProjectedTriangles",
     "ProvenanceMismatchWarning",
+    "Refinement",
     "RenderResult",
     "Renderer",
     "RoughConductor",

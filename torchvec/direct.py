@@ -24,9 +24,10 @@ region integrals per pixel) with §5.2 (shading from area lights, Eqs. 8-10, 14)
    negative signed integral (the shading package's convention), hence the sign flips below.
 6. Pixel = sum over its pieces of area fraction x that piece's radiance, + the emitters seen
    directly (their front side only; radiance x coverage) + the background's share.
-7. Refinement (beyond the paper, ``torchvec.subpixel``): the ``refine`` fraction of pixels
-   whose image from step 6 bends most are shaded again, their pieces cut along the pixel's
-   2x2 sub-grid and grouped and shaded per cell; their step-6 share is replaced.
+7. Refinement (beyond the paper, ``torchvec.subpixel.Refinement``): a fraction of the pixels
+   whose image from step 6 bends most are shaded again, their pieces cut along a sub-grid
+   of the pixel (2x2 by default, 4x4 for the most curved tenth of them) and grouped and
+   shaded per cell; their step-6 share is replaced.
 
 Everything after the engine's discrete answers (which polygons, which light fragments) is
 differentiable torch, so one backward pass reaches mesh and light vertices (receivers and
@@ -58,13 +59,9 @@ from .pixel_groups import (
 )
 from .projection import project_scene
 from .shading import ggx_specular_integral, polygon_irradiance, roughness_from_alpha, shading_frame
-from .subpixel import FINE_SHARE, FINE_SUBDIVISION, SUBDIVISION, curved_pixels, split_into_cells
+from .subpixel import Refinement, curved_pixels, split_into_cells
 
-__all__ = ["MAX_GROUPS", "REFINE", "SurfaceTable", "render_direct", "shade_members", "surface_table"]
-
-#: Default fraction of pixels re-shaded at sub-pixel shading points (torchvec.subpixel):
-#: on the benchmark cow scene it cuts the image error 8x for ~40% more shadow beams.
-REFINE = 0.1
+__all__ = ["MAX_GROUPS", "SurfaceTable", "render_direct", "shade_members", "surface_table"]
 
 # Material kinds per face in a SurfaceTable.
 BLACK, DIFFUSE, GGX = 0, 1, 2
@@ -315,13 +312,13 @@ def _shade_cells(table, verts, offsets, rows, pixel, face, oriented, camera, ori
     return out.index_add(0, pixel[src], (area / pixel_area).unsqueeze(1) * radiance)
 
 
-def render_direct(scene, *, tile: int = 16, split_penetrating: bool = True, refine: float = REFINE) -> torch.Tensor:
+def render_direct(scene, *, tile: int = 16, split_penetrating: bool = True, refine: Refinement = Refinement()) -> torch.Tensor:
     """Direct-lighting image ``[H * W, 3]`` float64 of a validated ``scene``.
 
     See the module docstring for the method; ``torchvec.render(scene, mode="direct")`` is
-    the public entry point (input checks, reshape and output dtype). ``refine``: the
-    fraction of pixels (most curved first, ``torchvec.subpixel``) re-shaded with 2x2
-    sub-pixel shading points; 0 shades every pixel once.
+    the public entry point (input checks, reshape and output dtype). ``refine``: which
+    pixels are shaded again at sub-pixel points (:class:`torchvec.subpixel.Refinement`);
+    a zero fraction shades every pixel once.
     """
     # Imported here: render imports this module for its "direct" branch.
     from .render import _rebuild_vertices
@@ -378,14 +375,14 @@ def render_direct(scene, *, tile: int = 16, split_penetrating: bool = True, refi
                                      oriented[e_face])
             contribution = weight[shaded].unsqueeze(1) * radiance
             color = color.index_add(0, e_pixel, contribution)
-            if refine > 0.0:
+            if refine.fraction > 0.0:
                 image = color + (1.0 - cover).unsqueeze(1) * background
-                # Most curved first: the top tenth of the chosen pixels gets the finer grid.
-                ranked = curved_pixels(image, width, height, refine)
+                # Most curved first: the top share of the chosen pixels gets the finer grid.
+                ranked = curved_pixels(image, width, height, refine.fraction)
                 tier = torch.zeros(num_pixels, dtype=torch.int64)
                 tier[ranked] = 1
-                tier[ranked[: ranked.shape[0] // FINE_SHARE]] = 2
-                for level, k in ((1, SUBDIVISION), (2, FINE_SUBDIVISION)):
+                tier[ranked[: int(ranked.shape[0] * refine.fine_fraction + 1e-9)]] = 2
+                for level, k in ((1, refine.cells), (2, refine.fine_cells)):
                     again = (tier[e_pixel] == level).nonzero().squeeze(1)
                     if again.numel() == 0:
                         continue

@@ -34,6 +34,7 @@ from .projection import ProjectedTriangles, project_scene
 from .provenance import CROSSING, WINDOW_CORNER, _lines, recompute_vertices
 from .rebuild import rebuild_vertices
 from .scene import Scene
+from .subpixel import Refinement
 from .triangles import TriangleSet
 
 __all__ = ["ProvenanceMismatchWarning", "RenderResult", "Renderer", "render"]
@@ -197,7 +198,7 @@ def _dominant(pixel, gface, area, num_pixels: int, num_faces: int):
 
 
 def render(scene, mode: str = "albedo", *, tile: int = 16, aovs: bool = False, split_penetrating: bool = True,
-           refine: float = 0.1):
+           refine=0.1):
     """Render the exact, anti-aliased primary-visibility image of ``scene``.
 
     Args:
@@ -214,10 +215,13 @@ def render(scene, mode: str = "albedo", *, tile: int = 16, aovs: bool = False, s
         split_penetrating: resolve triangles that pass through each other exactly, by
             splitting along the line where they meet (beyond the paper, which assumes no
             penetration); False decides each overlap by its centroid's depth.
-        refine: ``"direct"`` mode only: the fraction of pixels (those whose first shading
-            bends most, ``torchvec.subpixel``) shaded again at 2x2 sub-pixel shading points
-            per visible piece; 0 gives one shading point per group of pieces everywhere.
-            The default 0.1 cut the error of the benchmark cow scene 8x for ~40% more time.
+        refine: ``"direct"`` mode only: which pixels (those whose first shading bends
+            most) are shaded again at sub-pixel shading points: a number, the fraction of
+            pixels (2x2 points per visible piece, 4x4 for the most curved tenth of them),
+            or a :class:`torchvec.Refinement` for the grids too
+            (``torchvec.HIGH_QUALITY`` for reference images); 0 gives one shading point per
+            group of pieces everywhere. The default 0.1 cut the error of the benchmark cow
+            scene 10x for ~40% more time (table in :class:`torchvec.Refinement`).
 
     Returns:
         ``[H, W, 3]`` image (float32, or float64 if any scene input is float64), or a
@@ -248,8 +252,10 @@ def render(scene, mode: str = "albedo", *, tile: int = 16, aovs: bool = False, s
         raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
     if isinstance(tile, bool) or not isinstance(tile, int) or tile <= 0:
         raise ValueError(f"tile must be a positive int, got {tile!r}")
-    if isinstance(refine, bool) or not isinstance(refine, (int, float)) or not 0.0 <= float(refine) <= 1.0:
-        raise ValueError(f"refine must be a number in [0, 1], got {refine!r}")
+    if not isinstance(refine, Refinement):
+        if isinstance(refine, bool) or not isinstance(refine, (int, float)) or not 0.0 <= float(refine) <= 1.0:
+            raise ValueError(f"refine must be a number in [0, 1] or a torchvec.Refinement, got {refine!r}")
+        refine = Refinement(fraction=float(refine))
     scene.validate()
     out_dtype = scene.float_dtype()
     if mode == "direct":
@@ -258,7 +264,7 @@ def render(scene, mode: str = "albedo", *, tile: int = 16, aovs: bool = False, s
         # Imported here: torchvec.direct reuses this module's vertex rebuild.
         from .direct import render_direct
 
-        image = render_direct(scene, tile=tile, split_penetrating=split_penetrating, refine=float(refine))
+        image = render_direct(scene, tile=tile, split_penetrating=split_penetrating, refine=refine)
         return image.reshape(scene.camera.height, scene.camera.width, 3).to(out_dtype)
     cam = scene.camera
     width, height = cam.width, cam.height
@@ -321,20 +327,25 @@ class Renderer(torch.nn.Module):
         mode: see :func:`render`.
         tile: see :func:`render`.
         aovs: see :func:`render`.
+        split_penetrating: see :func:`render`.
+        refine: see :func:`render` (``"direct"`` mode).
 
     Example:
         In a training loop, ``image = Renderer()(scene)`` then ``loss(image).backward()``.
     """
 
-    def __init__(self, mode: str = "albedo", *, tile: int = 16, aovs: bool = False, split_penetrating: bool = True):
+    def __init__(self, mode: str = "albedo", *, tile: int = 16, aovs: bool = False, split_penetrating: bool = True,
+                 refine=0.1):
         super().__init__()
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
         self.mode, self.tile, self.aovs, self.split_penetrating = mode, tile, aovs, split_penetrating
+        self.refine = refine
 
     def forward(self, scene):
         """Render ``scene``; returns what :func:`render` returns."""
-        return render(scene, self.mode, tile=self.tile, aovs=self.aovs, split_penetrating=self.split_penetrating)
+        return render(scene, self.mode, tile=self.tile, aovs=self.aovs, split_penetrating=self.split_penetrating,
+                      refine=self.refine)
 
     def extra_repr(self) -> str:
         return f"mode={self.mode!r}, tile={self.tile}, aovs={self.aovs}, split_penetrating={self.split_penetrating}"

@@ -16,19 +16,72 @@ edges), grouped per cell and shaded at one point per group, as whole pixels are.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import torch
 
 from .pixel_groups import ragged_rows
 from .shading.polygon_irradiance import _clip_ragged
 
-__all__ = ["FINE_SHARE", "FINE_SUBDIVISION", "SUBDIVISION", "curved_pixels", "split_into_cells"]
+__all__ = ["HIGH_QUALITY", "Refinement", "SUBDIVISION", "curved_pixels", "split_into_cells"]
 
-#: Sub-cells per pixel side.
+#: Sub-cells per pixel side of the first tier (the default of :class:`Refinement`).
 SUBDIVISION = 2
-#: ... and for the most curved ``1 / FINE_SHARE`` of the chosen pixels, where most of the
-#: remaining error sits.
-FINE_SUBDIVISION = 4
-FINE_SHARE = 10
+
+
+@dataclass(frozen=True)
+class Refinement:
+    """Which pixels the direct renderer shades again at sub-pixel points, and how finely.
+
+    The ``fraction`` of all pixels whose first image bends most (:func:`curved_pixels`)
+    is shaded again with each visible piece cut along a ``cells x cells`` sub-grid; the
+    most curved ``fine_fraction`` of those get a ``fine_cells x fine_cells`` grid instead.
+    More cells cost more shadow beams where they are most expensive (penumbrae).
+
+    Measured on the 128^2 spot-cow benchmark scene (forward, 2 threads, one run each on a
+    quiet machine; error against the 512^2 render of ``Refinement(0.3, 2, 1/3, 8)``
+    box-filtered 4x4, itself within 6e-6 of the default's at 512^2):
+
+    ====================================  ========  ==========
+    setting                               time      RMS error
+    ====================================  ========  ==========
+    ``Refinement(0.0)`` (one point/group)  6.3 s    1.41e-3
+    ``Refinement()`` (the default)         7.9 s    1.36e-4
+    ``Refinement(0.3, 2, 1/3, 8)``         25.4 s   4.8e-5
+    :data:`HIGH_QUALITY`                   37.3 s   1.26e-5
+    ====================================  ========  ==========
+
+    Attributes:
+        fraction: share of the pixels refined, in ``[0, 1]`` (0: none).
+        cells: sub-cells per side for them, >= 1.
+        fine_fraction: share of the refined pixels (most curved first) given
+            ``fine_cells`` instead, in ``[0, 1]``.
+        fine_cells: sub-cells per side for those, >= ``cells``.
+
+    Raises:
+        ValueError: a value out of range (named).
+    """
+
+    fraction: float = 0.1
+    cells: int = SUBDIVISION
+    fine_fraction: float = 0.1
+    fine_cells: int = 4
+
+    def __post_init__(self):
+        for name in ("fraction", "fine_fraction"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 <= float(v) <= 1.0:
+                raise ValueError(f"{name} must be a number in [0, 1], got {v!r}")
+        for name in ("cells", "fine_cells"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"{name} must be a positive int, got {v!r}")
+        if self.fine_cells < self.cells:
+            raise ValueError(f"fine_cells ({self.fine_cells}) must be at least cells ({self.cells})")
+
+
+#: A setting for reference-quality images (the equal-time benchmark's; see :class:`Refinement`).
+HIGH_QUALITY = Refinement(fraction=0.3, cells=4, fine_fraction=1.0 / 3.0, fine_cells=8)
 
 
 def curved_pixels(image: torch.Tensor, width: int, height: int, fraction: float) -> torch.Tensor:
