@@ -498,3 +498,29 @@ def test_aovs_refused_in_direct_mode():
 def test_renderer_module_direct_mode():
     scene = torchvec.Scene([ground()], [square_light()], camera=down_camera(4, 4))
     torch.testing.assert_close(torchvec.Renderer("direct")(scene), torchvec.render(scene, mode="direct"))
+
+
+def test_refinement_in_batches_of_pixels_gives_the_same_image(monkeypatch):
+    # _shade_cells cuts the refined pixels into batches (memory): any batch size, down to
+    # one pixel, must give the same image and the same gradients.
+    occluder = torchvec.Mesh(
+        t(-0.25, -0.6, 0.8, 0.05, -0.6, 0.75, 0.05, 0.4, 0.85, -0.25, 0.4, 0.8).reshape(4, 3),
+        torch.tensor([[0, 1, 2], [0, 2, 3]]), torchvec.Diffuse(t(0.5, 0.5, 0.5)), name="occluder")
+    light = square_light(half=0.4, height=1.5, radiance=(4.0, 4.0, 4.0))
+    cam = down_camera(6, 5, origin=(0.05, 0.02, 0.5), fov=100.0)
+    setting = torchvec.Refinement(1.0, 2, 0.5, 3)
+
+    def run():
+        verts = occluder.vertices.detach().clone().requires_grad_(True)
+        occ = torchvec.Mesh(verts, occluder.faces, occluder.material, name="occluder")
+        scene = torchvec.Scene([ground((0.9, 0.9, 0.9)), occ], [light], camera=cam)
+        img = torchvec.render(scene, mode="direct", refine=setting)
+        img.sum().backward()
+        return img.detach(), verts.grad
+
+    whole, g_whole = run()
+    monkeypatch.setattr(direct, "_CELLS_PER_BATCH", 9)  # one pixel's pieces at a time
+    batched, g_batched = run()
+    torch.testing.assert_close(batched, whole, rtol=1e-12, atol=1e-14)
+    torch.testing.assert_close(g_batched, g_whole, rtol=1e-10, atol=1e-13)
+    assert float(g_whole.abs().max()) > 0.0

@@ -288,9 +288,33 @@ def _own_normal_irradiance(local, light, form_z, emitted, frame, normals, group,
     return torch.where(above.unsqueeze(1), own, fallback)
 
 
+# Sub-cells per batch of refined pixels: bounds the memory of their shadow beams (a 256^2
+# HIGH_QUALITY render peaked at 6.9 GB when all went at once; a 512^2 one would not fit).
+_CELLS_PER_BATCH = 1 << 17
+
+
 def _shade_cells(table, verts, offsets, rows, pixel, face, oriented, camera, origin, width, height, num_pixels, k):
     """Reflected radiance ``[num_pixels, 3]`` of the pieces ``rows`` (in pixels ``pixel``,
-    of faces ``face``), each cut along its pixel's ``k x k`` sub-grid and shaded per cell group."""
+    of faces ``face``), each cut along its pixel's ``k x k`` sub-grid and shaded per cell
+    group, in batches of whole pixels (a cell's pieces are grouped together)."""
+    order = torch.argsort(pixel, stable=True)
+    rows, pixel, face = rows[order], pixel[order], face[order]
+    out = torch.zeros(num_pixels, 3, dtype=torch.float64)
+    per_batch = max(1, _CELLS_PER_BATCH // (k * k))
+    start = 0
+    while start < rows.shape[0]:
+        end = min(rows.shape[0], start + per_batch)
+        if end < rows.shape[0]:  # up to the end of that pixel
+            end = int(torch.searchsorted(pixel, pixel[end - 1], right=True))
+        sl = slice(start, end)
+        out = out + _shade_cell_batch(table, verts, offsets, rows[sl], pixel[sl], face[sl], oriented, camera, origin,
+                                      width, height, num_pixels, k)
+        start = end
+    return out
+
+
+def _shade_cell_batch(table, verts, offsets, rows, pixel, face, oriented, camera, origin, width, height, num_pixels, k):
+    """:func:`_shade_cells` for one batch of whole pixels."""
     vidx, off = ragged_rows(offsets, rows)
     sub_v, sub_off, src, cell = split_into_cells(verts[vidx], off, pixel, width, height, k)
     out = torch.zeros(num_pixels, 3, dtype=torch.float64)
