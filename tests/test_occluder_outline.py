@@ -160,3 +160,30 @@ def test_neighbors_argument_is_validated():
         visible_light_polygons(light, emitter, pts, nrm, own, neighbors=torch.zeros(3, 3, dtype=torch.int64))
     with pytest.raises(ValueError, match="neighbors"):
         visible_light_polygons(light, emitter, pts, nrm, own, neighbors=torch.full((2, 3), 5, dtype=torch.int64))
+
+
+def test_no_provenance_mismatch_on_the_benchmark_cow(tmp_path):
+    # Regression: a ground point under the 23k-face benchmark cow, where a rounded crossing
+    # 28 units from a corner of an outline face was dropped by the convex-hull repair and
+    # the merged edge took the short edge's line: the light polygon's next vertex then
+    # named a line 2.7% of the window away (a ProvenanceMismatchWarning per render).
+    import sys
+    import warnings
+    from pathlib import Path
+
+    import torchvec
+    from torchvec.direct import surface_table
+    from torchvec.shadow_beams import ProvenanceMismatchWarning
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    from bench_direct import write_scene
+
+    xml, _ = write_scene(tmp_path, 128, 1)
+    table = surface_table(torchvec.load_mitsuba(str(xml)))
+    point = torch.tensor([[0.07446130569872977, 0.3171136918865294, 0.2328038708950424]], dtype=F64)
+    normal = torch.tensor([[0.05552411844280607, 0.9903711727857838, 0.12681487446691933]], dtype=F64)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", ProvenanceMismatchWarning)
+        lp = visible_light_polygons(table.triangles, table.emitter, point, normal, torch.tensor([14315]),
+                                    closed=table.closed, neighbors=table.neighbors)
+    assert len(lp) > 0

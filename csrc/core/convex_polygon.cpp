@@ -72,8 +72,15 @@ void convex_hull(Ring& r) {
     const Point& u = r[hull[j]].p;
     const Point& w = r[hull[(j + 1) % h]].p;
     const double len = std::sqrt(double(w.x - u.x) * double(w.x - u.x) + double(w.y - u.y) * double(w.y - u.y));
+    // The hull edge lies on the line of the longest input edge whose ends are within a few
+    // units of it; failing that, on the line of the input edge that deviates least from it
+    // relative to its own length. (Not the least in absolute terms: when a short edge's
+    // end, a crossing rounded tens of units off, is dropped, the short edge and the long
+    // one beside it deviate equally, and only the long one runs along the hull edge. Its
+    // line was given to the short one once, a light-polygon vertex that no provenance
+    // rebuilt.)
     std::size_t along = n, nearest = 0;
-    double along_len = -1.0, nearest_dist = 1e300;
+    double along_len = -1.0, nearest_rel = 1e300;
     for (std::size_t e = 0; e < n; ++e) {
       const Point& p = r[e].p;
       const Point& q = r[(e + 1) % n].p;
@@ -85,9 +92,10 @@ void convex_hull(Ring& r) {
         along = e;
         along_len = l2;
       }
-      if (d < nearest_dist) {
+      const double rel = l2 > 0.0 ? d / std::sqrt(l2) : 1e300;
+      if (rel < nearest_rel) {
         nearest = e;
-        nearest_dist = d;
+        nearest_rel = rel;
       }
     }
     out[j] = r[hull[j]];
