@@ -524,3 +524,28 @@ def test_refinement_in_batches_of_pixels_gives_the_same_image(monkeypatch):
     torch.testing.assert_close(batched, whole, rtol=1e-12, atol=1e-14)
     torch.testing.assert_close(g_batched, g_whole, rtol=1e-10, atol=1e-13)
     assert float(g_whole.abs().max()) > 0.0
+
+
+def test_first_pass_in_batches_of_groups_gives_the_same_image(monkeypatch):
+    # render_direct shades the first pass's groups in batches (memory): any batch size must
+    # give the same image and the same gradients.
+    occluder = torchvec.Mesh(
+        t(-0.25, -0.6, 0.8, 0.05, -0.6, 0.75, 0.05, 0.4, 0.85, -0.25, 0.4, 0.8).reshape(4, 3),
+        torch.tensor([[0, 1, 2], [0, 2, 3]]), torchvec.Diffuse(t(0.5, 0.5, 0.5)), name="occluder")
+    light = square_light(half=0.4, height=1.5, radiance=(4.0, 4.0, 4.0))
+    cam = down_camera(7, 5, origin=(0.05, 0.02, 0.5), fov=100.0)
+
+    def run():
+        verts = occluder.vertices.detach().clone().requires_grad_(True)
+        occ = torchvec.Mesh(verts, occluder.faces, occluder.material, name="occluder")
+        scene = torchvec.Scene([ground((0.9, 0.9, 0.9)), occ], [light], camera=cam)
+        img = torchvec.render(scene, mode="direct", refine=0)
+        img.sum().backward()
+        return img.detach(), verts.grad
+
+    whole, g_whole = run()
+    monkeypatch.setattr(direct, "_GROUPS_PER_BATCH", 3)
+    batched, g_batched = run()
+    torch.testing.assert_close(batched, whole, rtol=1e-12, atol=1e-14)
+    torch.testing.assert_close(g_batched, g_whole, rtol=1e-10, atol=1e-13)
+    assert float(g_whole.abs().max()) > 0.0

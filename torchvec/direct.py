@@ -288,6 +288,27 @@ def _own_normal_irradiance(local, light, form_z, emitted, frame, normals, group,
     return torch.where(above.unsqueeze(1), own, fallback)
 
 
+# Shading points per batch of the first pass: bounds the memory of their shadow beams
+# (a 256^2 render of the benchmark cow held 1.7 GB at its peak in one batch; it grows with
+# the pixel count, so a 1024^2 one would not fit this 24 GB machine).
+_GROUPS_PER_BATCH = 1 << 16
+
+
+def _shade_groups_in_batches(table, points, normals, own_face, member_group, member_face, origin, member_normals):
+    """:func:`shade_members` over batches of consecutive groups (with their members)."""
+    num_groups = points.shape[0]
+    if num_groups <= _GROUPS_PER_BATCH:
+        return shade_members(table, points, normals, own_face, member_group, member_face, origin, member_normals)
+    out = torch.zeros(member_face.shape[0], 3, dtype=torch.float64)
+    for g0 in range(0, num_groups, _GROUPS_PER_BATCH):
+        g1 = min(num_groups, g0 + _GROUPS_PER_BATCH)
+        members = ((member_group >= g0) & (member_group < g1)).nonzero().squeeze(1)
+        part = shade_members(table, points[g0:g1], normals[g0:g1], own_face[g0:g1], member_group[members] - g0,
+                             member_face[members], origin, member_normals[members])
+        out = out.index_add(0, members, part)
+    return out
+
+
 # Sub-cells per batch of refined pixels: bounds the memory of their shadow beams (a 256^2
 # HIGH_QUALITY render peaked at 6.9 GB when all went at once; a 512^2 one would not fit).
 _CELLS_PER_BATCH = 1 << 17
@@ -395,8 +416,8 @@ def render_direct(scene, *, tile: int = 16, split_penetrating: bool = True, refi
                 # the founder piece's own centroid is on the face, so its ray always hits.
                 seed_points, _ = lift_to_planes(seed_centroid, tris[rep], camera)
                 points = torch.where(ok.unsqueeze(1), points, seed_points)
-            radiance = shade_members(table, points, oriented[rep], rep, groups.entry_group, e_face, origin,
-                                     oriented[e_face])
+            radiance = _shade_groups_in_batches(table, points, oriented[rep], rep, groups.entry_group, e_face, origin,
+                                                oriented[e_face])
             contribution = weight[shaded].unsqueeze(1) * radiance
             color = color.index_add(0, e_pixel, contribution)
             if refine.fraction > 0.0:
