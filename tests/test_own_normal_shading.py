@@ -24,7 +24,7 @@ def _group_light(points):
     counts = lp.offsets[1:] - lp.offsets[:-1]
     vpoint = torch.repeat_interleave(lp.point, counts)
     local = torch.einsum("vij,vj->vi", frame[vpoint], lp.directions)
-    return lp, frame, local
+    return lp, frame, local, vpoint
 
 
 def _tilted(angles_deg, azimuths_deg):
@@ -34,13 +34,13 @@ def _tilted(angles_deg, azimuths_deg):
 
 def test_member_normal_matches_lambert_in_its_own_frame():
     points = torch.tensor([[0.0, 0.0, 0.0], [0.3, -0.2, 0.1]], dtype=F64)
-    lp, frame, local = _group_light(points)
+    lp, frame, local, vpoint = _group_light(points)
     emitted = torch.tensor([[1.0, 2.0, 3.0]], dtype=F64).expand(len(lp), 3)
     form_z = -polygon_irradiance(local, lp.offsets)
     normals = _tilted([0.0, 10.0, 25.0, 5.0], [0.0, 40.0, 200.0, 300.0])
     group = torch.tensor([0, 0, 1, 1])
     fallback = torch.full((4, 3), -1.0, dtype=F64)
-    got = _own_normal_irradiance(local, lp, form_z, emitted, frame, normals, group, fallback)
+    got = _own_normal_irradiance(local, lp, vpoint, form_z, emitted, frame, normals, group, fallback)
     # Exact: Lambert's formula in each member's own frame, for its group's polygons.
     for m in range(4):
         own = lp.point == group[m]
@@ -55,12 +55,12 @@ def test_member_normal_matches_lambert_in_its_own_frame():
 
 def test_member_tilted_past_the_light_keeps_the_group_value():
     points = torch.tensor([[0.0, 0.0, 0.0]], dtype=F64)
-    lp, frame, local = _group_light(points)
+    lp, frame, local, vpoint = _group_light(points)
     lowest = float(local[:, 2].min())  # sine of the light's lowest elevation over the horizon
     tilt = math.degrees(math.asin(lowest))
     normals = _tilted([tilt - 1.0, tilt + 1.0, 120.0], [0.0, 0.0, 0.0])
     fallback = torch.full((3, 3), 7.0, dtype=F64)
-    got = _own_normal_irradiance(local, lp, -polygon_irradiance(local, lp.offsets),
+    got = _own_normal_irradiance(local, lp, vpoint, -polygon_irradiance(local, lp.offsets),
                                  torch.ones(len(lp), 3, dtype=F64), frame, normals, torch.zeros(3, dtype=torch.int64),
                                  fallback)
     assert (got[0] != 7.0).all() and (got[1:] == 7.0).all()
@@ -68,7 +68,7 @@ def test_member_tilted_past_the_light_keeps_the_group_value():
 
 def test_gradcheck_through_directions_and_normals():
     points = torch.tensor([[0.05, 0.02, 0.0]], dtype=F64)
-    lp, frame, local = _group_light(points)
+    lp, frame, local, vpoint = _group_light(points)
     local = local.detach().requires_grad_(True)
     normals = _tilted([8.0, 15.0], [30.0, 250.0]).requires_grad_(True)
     emitted = torch.tensor([[0.5, 1.0, 2.0]], dtype=F64).expand(len(lp), 3)
@@ -76,6 +76,6 @@ def test_gradcheck_through_directions_and_normals():
     def f(loc, nrm):
         form_z = -polygon_irradiance(loc, lp.offsets)
         fallback = torch.zeros(2, 3, dtype=F64)
-        return _own_normal_irradiance(loc, lp, form_z, emitted, frame, nrm, torch.zeros(2, dtype=torch.int64), fallback)
+        return _own_normal_irradiance(loc, lp, vpoint, form_z, emitted, frame, nrm, torch.zeros(2, dtype=torch.int64), fallback)
 
     assert torch.autograd.gradcheck(f, (local, normals))

@@ -500,52 +500,28 @@ def test_renderer_module_direct_mode():
     torch.testing.assert_close(torchvec.Renderer("direct")(scene), torchvec.render(scene, mode="direct"))
 
 
-def test_refinement_in_batches_of_pixels_gives_the_same_image(monkeypatch):
-    # _shade_cells cuts the refined pixels into batches (memory): any batch size, down to
-    # one pixel, must give the same image and the same gradients.
-    occluder = torchvec.Mesh(
-        t(-0.25, -0.6, 0.8, 0.05, -0.6, 0.75, 0.05, 0.4, 0.85, -0.25, 0.4, 0.8).reshape(4, 3),
-        torch.tensor([[0, 1, 2], [0, 2, 3]]), torchvec.Diffuse(t(0.5, 0.5, 0.5)), name="occluder")
+def _image_and_occluder_grad(cam, refine):
+    """The penumbra scene's image and d(sum of it)/d(occluder vertices)."""
+    verts = t(-0.25, -0.6, 0.8, 0.05, -0.6, 0.75, 0.05, 0.4, 0.85, -0.25, 0.4, 0.8).reshape(4, 3).requires_grad_(True)
+    occluder = torchvec.Mesh(verts, torch.tensor([[0, 1, 2], [0, 2, 3]]), torchvec.Diffuse(t(0.5, 0.5, 0.5)),
+                             name="occluder")
     light = square_light(half=0.4, height=1.5, radiance=(4.0, 4.0, 4.0))
+    scene = torchvec.Scene([ground((0.9, 0.9, 0.9)), occluder], [light], camera=cam)
+    img = torchvec.render(scene, mode="direct", refine=refine)
+    img.sum().backward()
+    return img.detach(), verts.grad
+
+
+@pytest.mark.parametrize("batch_size,refine", [("_CELLS_PER_BATCH", torchvec.Refinement(1.0, 2, 0.5, 3)),
+                                               ("_GROUPS_PER_BATCH", 0)])
+def test_shading_in_batches_gives_the_same_image(monkeypatch, batch_size, refine):
+    # Both shading passes run in batches (memory): the refined pixels in batches of whole
+    # pixels (9 cells: one pixel's pieces at a time), the first pass in batches of groups
+    # (3 at a time). Any batch size must give the same image and the same gradients.
     cam = down_camera(6, 5, origin=(0.05, 0.02, 0.5), fov=100.0)
-    setting = torchvec.Refinement(1.0, 2, 0.5, 3)
-
-    def run():
-        verts = occluder.vertices.detach().clone().requires_grad_(True)
-        occ = torchvec.Mesh(verts, occluder.faces, occluder.material, name="occluder")
-        scene = torchvec.Scene([ground((0.9, 0.9, 0.9)), occ], [light], camera=cam)
-        img = torchvec.render(scene, mode="direct", refine=setting)
-        img.sum().backward()
-        return img.detach(), verts.grad
-
-    whole, g_whole = run()
-    monkeypatch.setattr(direct, "_CELLS_PER_BATCH", 9)  # one pixel's pieces at a time
-    batched, g_batched = run()
-    torch.testing.assert_close(batched, whole, rtol=1e-12, atol=1e-14)
-    torch.testing.assert_close(g_batched, g_whole, rtol=1e-10, atol=1e-13)
-    assert float(g_whole.abs().max()) > 0.0
-
-
-def test_first_pass_in_batches_of_groups_gives_the_same_image(monkeypatch):
-    # render_direct shades the first pass's groups in batches (memory): any batch size must
-    # give the same image and the same gradients.
-    occluder = torchvec.Mesh(
-        t(-0.25, -0.6, 0.8, 0.05, -0.6, 0.75, 0.05, 0.4, 0.85, -0.25, 0.4, 0.8).reshape(4, 3),
-        torch.tensor([[0, 1, 2], [0, 2, 3]]), torchvec.Diffuse(t(0.5, 0.5, 0.5)), name="occluder")
-    light = square_light(half=0.4, height=1.5, radiance=(4.0, 4.0, 4.0))
-    cam = down_camera(7, 5, origin=(0.05, 0.02, 0.5), fov=100.0)
-
-    def run():
-        verts = occluder.vertices.detach().clone().requires_grad_(True)
-        occ = torchvec.Mesh(verts, occluder.faces, occluder.material, name="occluder")
-        scene = torchvec.Scene([ground((0.9, 0.9, 0.9)), occ], [light], camera=cam)
-        img = torchvec.render(scene, mode="direct", refine=0)
-        img.sum().backward()
-        return img.detach(), verts.grad
-
-    whole, g_whole = run()
-    monkeypatch.setattr(direct, "_GROUPS_PER_BATCH", 3)
-    batched, g_batched = run()
+    whole, g_whole = _image_and_occluder_grad(cam, refine)
+    monkeypatch.setattr(direct, batch_size, 9 if batch_size == "_CELLS_PER_BATCH" else 3)
+    batched, g_batched = _image_and_occluder_grad(cam, refine)
     torch.testing.assert_close(batched, whole, rtol=1e-12, atol=1e-14)
     torch.testing.assert_close(g_batched, g_whole, rtol=1e-10, atol=1e-13)
     assert float(g_whole.abs().max()) > 0.0

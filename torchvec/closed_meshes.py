@@ -17,16 +17,17 @@ from __future__ import annotations
 
 import torch
 
+from .mesh_adjacency import weld_corners
+
 __all__ = ["closed_surface_ids"]
 
 
-def _is_closed(tri: torch.Tensor) -> int:
-    """+1 closed with outward normals, -1 closed with inward normals, 0 open (``tri`` [F, 3, 3])."""
+def _is_closed(tri: torch.Tensor, vid: torch.Tensor) -> int:
+    """+1 closed with outward normals, -1 closed with inward normals, 0 open (``tri`` [F, 3, 3],
+    ``vid`` [F, 3] its welded corner ids, any numbering)."""
     if tri.shape[0] < 4:
         return 0
     corners = tri.reshape(-1, 3)
-    _, vid = torch.unique(corners, dim=0, return_inverse=True)
-    vid = vid.reshape(-1, 3)
     if bool(((vid[:, 0] == vid[:, 1]) | (vid[:, 1] == vid[:, 2]) | (vid[:, 2] == vid[:, 0])).any()):
         return 0  # a face with two equal corners: no consistent winding to speak of
     a = vid.reshape(-1)
@@ -47,7 +48,8 @@ def _is_closed(tri: torch.Tensor) -> int:
     return 1 if volume > 0.0 else -1
 
 
-def closed_surface_ids(triangles: torch.Tensor, face_offsets: torch.Tensor) -> torch.Tensor:
+def closed_surface_ids(triangles: torch.Tensor, face_offsets: torch.Tensor,
+                       corner_ids: torch.Tensor | None = None) -> torch.Tensor:
     """int64 ``[F]``: ``+(o + 1)`` for the faces of object ``o`` when it is a closed surface
     with outward normals, ``-(o + 1)`` when its normals point inwards, 0 for open objects.
 
@@ -56,15 +58,18 @@ def closed_surface_ids(triangles: torch.Tensor, face_offsets: torch.Tensor) -> t
             (``SceneGeometry.triangles``; detached here).
         face_offsets: int64 ``[O + 1]``: object ``o`` owns rows
             ``face_offsets[o]:face_offsets[o + 1]`` (``SceneGeometry.face_offsets``).
+        corner_ids: optional :func:`torchvec.mesh_adjacency.weld_corners` of ``triangles``,
+            when the caller has it.
 
     Returns:
         The ``closed`` argument of :func:`torchvec.shadow_beams.visible_light_polygons`.
     """
     tri = triangles.detach().to(torch.float64)
+    vid = weld_corners(tri) if corner_ids is None else corner_ids
     out = torch.zeros(tri.shape[0], dtype=torch.int64)
     offsets = [int(x) for x in face_offsets]
     for o in range(len(offsets) - 1):
         lo, hi = offsets[o], offsets[o + 1]
         if hi > lo:
-            out[lo:hi] = _is_closed(tri[lo:hi]) * (o + 1)
+            out[lo:hi] = _is_closed(tri[lo:hi], vid[lo:hi]) * (o + 1)
     return out

@@ -47,7 +47,7 @@ from dataclasses import dataclass
 import torch
 
 from .closed_meshes import closed_surface_ids
-from .mesh_adjacency import face_neighbors
+from .mesh_adjacency import face_neighbors, weld_corners
 from .pixel_beams import pixel_polygons
 from .pixel_groups import (
     MAX_GROUPS,
@@ -161,11 +161,12 @@ def surface_table(scene) -> SurfaceTable:
         alpha.append(al_rows)
         specular.append(s_rows)
         radiance.append(item.face_radiance().to(f64) if isinstance(item, AreaLight) else zeros3)
+    corners = weld_corners(geo.triangles)  # one weld for both tables below
     return SurfaceTable(
         geo.triangles, geo.object_index, geo.emitter, torch.cat(kind), torch.cat(two_sided),
         torch.cat(albedo), torch.cat(alpha), torch.cat(specular), torch.cat(radiance),
-        closed_surface_ids(geo.triangles, geo.face_offsets),
-        face_neighbors(geo.triangles),
+        closed_surface_ids(geo.triangles, geo.face_offsets, corner_ids=corners),
+        face_neighbors(geo.triangles, corner_ids=corners),
     )
 
 
@@ -233,8 +234,8 @@ def shade_members(
         mf, mg = member_face[diffuse], member_group[diffuse]
         member_irradiance = irradiance[mg]
         if member_normals is not None:
-            member_irradiance = _own_normal_irradiance(local, light, form, emitted, frame, member_normals[diffuse], mg,
-                                                       member_irradiance)
+            member_irradiance = _own_normal_irradiance(local, light, vert_point, form, emitted, frame,
+                                                       member_normals[diffuse], mg, member_irradiance)
         out = out.index_add(0, diffuse, table.albedo[mf] * member_irradiance)
 
     glossy = (kind == GGX).nonzero().squeeze(1)
@@ -263,9 +264,10 @@ def shade_members(
     return out
 
 
-def _own_normal_irradiance(local, light, form_z, emitted, frame, normals, group, fallback):
+def _own_normal_irradiance(local, light, vert_point, form_z, emitted, frame, normals, group, fallback):
     """Irradiance ``[M, 3]`` of members with unit normals ``normals [M, 3]`` (world) from
-    their groups' light polygons (``local``: vertex directions in each group's frame),
+    their groups' light polygons (``local``: vertex directions in each group's frame, of
+    group ``vert_point``),
     ``n . F`` where every light vertex is above the member's horizon, else ``fallback``
     (see :func:`shade_members`)."""
     num_groups = frame.shape[0]
@@ -278,10 +280,8 @@ def _own_normal_irradiance(local, light, form_z, emitted, frame, normals, group,
         0, light.point, vector.unsqueeze(2) * emitted.unsqueeze(1))  # [G, axis, colour]
     n_local = torch.einsum("mij,mj->mi", frame[group], normals)
     # Lowest elevation of the group's light vertices (unit directions) over its horizon.
-    counts = light.offsets[1:] - light.offsets[:-1]
-    vpoint = torch.repeat_interleave(light.point, counts, output_size=local.shape[0])
     lowest = torch.ones(num_groups, dtype=torch.float64).scatter_reduce(
-        0, vpoint, local[:, 2].detach(), reduce="amin")
+        0, vert_point, local[:, 2].detach(), reduce="amin")
     tilt_sin = (1.0 - n_local[:, 2].detach().clamp(-1.0, 1.0) ** 2).clamp_min(0.0).sqrt()
     above = (n_local[:, 2].detach() > 0.0) & (tilt_sin <= lowest[group])
     own = torch.einsum("mi,mic->mc", n_local, per_group[group])
@@ -307,6 +307,23 @@ def _shade_groups_in_batches(table, points, normals, own_face, member_group, mem
                              member_face[members], origin, member_normals[members])
         out = out.index_add(0, members, part)
     return out
+
+
+def _shade_pieces(table, verts, offsets, rows, key, area, moment, face, oriented, camera, origin):
+    """Reflected radiance ``[E, 3]`` of visible pieces (``rows`` of ``verts``/``offsets``, of
+    faces ``face``), grouped per ``key`` (a pixel or a sub-cell) and shaded at one point per
+    group, lifted onto the group founder's plane."""
+    groups = group_pixel_pieces(key, area, oriented[face], table.object_index[face], face)
+    centroid, seed_centroid = shading_centroids(verts, offsets, rows, groups, area, moment)
+    rep = face[groups.group_seed]
+    points, ok = lift_to_planes(centroid, table.triangles[rep], camera)
+    if not bool(ok.all()):
+        # A group centroid off the founder's face can miss its plane (grazing view);
+        # the founder piece's own centroid is on the face, so its ray always hits.
+        seed_points, _ = lift_to_planes(seed_centroid, table.triangles[rep], camera)
+        points = torch.where(ok.unsqueeze(1), points, seed_points)
+    return _shade_groups_in_batches(table, points, oriented[rep], rep, groups.entry_group, face, origin,
+                                    oriented[face])
 
 
 # Sub-cells per batch of refined pixels: bounds the memory of their shadow beams (a 256^2
@@ -342,17 +359,8 @@ def _shade_cell_batch(table, verts, offsets, rows, pixel, face, oriented, camera
     if src.numel() == 0:
         return out
     area, moment = polygon_moments(sub_v, sub_off)
-    s_face = face[src]
-    groups = group_pixel_pieces(cell, area, oriented[s_face], table.object_index[s_face], s_face)
-    every = torch.arange(src.shape[0])
-    centroid, seed_centroid = shading_centroids(sub_v, sub_off, every, groups, area, moment)
-    rep = s_face[groups.group_seed]
-    tris = table.triangles
-    points, ok = lift_to_planes(centroid, tris[rep], camera)
-    if not bool(ok.all()):
-        seed_points, _ = lift_to_planes(seed_centroid, tris[rep], camera)
-        points = torch.where(ok.unsqueeze(1), points, seed_points)
-    radiance = shade_members(table, points, oriented[rep], rep, groups.entry_group, s_face, origin, oriented[s_face])
+    radiance = _shade_pieces(table, sub_v, sub_off, torch.arange(src.shape[0]), cell, area, moment, face[src], oriented,
+                             camera, origin)
     pixel_area = (2.0 / width) * (2.0 / height)
     return out.index_add(0, pixel[src], (area / pixel_area).unsqueeze(1) * radiance)
 
@@ -407,17 +415,8 @@ def render_direct(scene, *, tile: int = 16, split_penetrating: bool = True, refi
             e_area, e_moment = area[rows], moment[rows]
             sign = torch.where(facing, 1.0, -1.0).to(torch.float64)
             oriented = normal * sign.unsqueeze(1)  # toward the viewer (only two-sided faces flip)
-            groups = group_pixel_pieces(e_pixel, e_area, oriented[e_face], table.object_index[e_face], e_face)
-            centroid, seed_centroid = shading_centroids(verts, polys.offsets, rows, groups, e_area, e_moment)
-            rep = e_face[groups.group_seed]
-            points, ok = lift_to_planes(centroid, tris[rep], camera)
-            if not bool(ok.all()):
-                # A group centroid off the founder's face can miss its plane (grazing view);
-                # the founder piece's own centroid is on the face, so its ray always hits.
-                seed_points, _ = lift_to_planes(seed_centroid, tris[rep], camera)
-                points = torch.where(ok.unsqueeze(1), points, seed_points)
-            radiance = _shade_groups_in_batches(table, points, oriented[rep], rep, groups.entry_group, e_face, origin,
-                                                oriented[e_face])
+            radiance = _shade_pieces(table, verts, polys.offsets, rows, e_pixel, e_area, e_moment, e_face, oriented,
+                                     camera, origin)
             contribution = weight[shaded].unsqueeze(1) * radiance
             color = color.index_add(0, e_pixel, contribution)
             if refine.fraction > 0.0:

@@ -12,10 +12,23 @@ from __future__ import annotations
 
 import torch
 
-__all__ = ["face_neighbors"]
+__all__ = ["face_neighbors", "weld_corners"]
 
 
-def face_neighbors(triangles: torch.Tensor) -> torch.Tensor:
+def weld_corners(triangles: torch.Tensor) -> torch.Tensor:
+    """int64 ``[F, 3]``: a vertex id per face corner, equal exactly where the coordinates are.
+
+    Args:
+        triangles: float ``[F, 3, 3]`` (detached here).
+    """
+    tri = triangles.detach()
+    if tri.shape[0] == 0:
+        return torch.zeros(0, 3, dtype=torch.int64)
+    _, vid = torch.unique(tri.reshape(-1, 3), dim=0, return_inverse=True)
+    return vid.reshape(tri.shape[0], 3)
+
+
+def face_neighbors(triangles: torch.Tensor, corner_ids: torch.Tensor | None = None) -> torch.Tensor:
     """int64 ``[F, 3]``: the face across edge ``j`` (corner ``j`` -> ``j + 1``) of each face.
 
     -1 where the edge is a boundary, joins more than two faces, or is used twice in the
@@ -26,17 +39,16 @@ def face_neighbors(triangles: torch.Tensor) -> torch.Tensor:
     Args:
         triangles: float ``[F, 3, 3]`` (detached here); faces of any number of objects
             (an edge shared by two objects joins them like any other).
+        corner_ids: optional :func:`weld_corners` of ``triangles``, when the caller has it.
 
     Returns:
         The ``neighbors`` argument of :func:`torchvec.shadow_beams.visible_light_polygons`.
     """
-    tri = triangles.detach()
-    num_faces = tri.shape[0]
+    num_faces = triangles.shape[0]
     out = torch.full((num_faces, 3), -1, dtype=torch.int64)
     if num_faces == 0:
         return out
-    _, vid = torch.unique(tri.reshape(-1, 3), dim=0, return_inverse=True)
-    vid = vid.reshape(num_faces, 3)
+    vid = weld_corners(triangles) if corner_ids is None else corner_ids
     n = int(vid.max()) + 1
     a, b = vid, vid[:, [1, 2, 0]]
     directed = (a * n + b).reshape(-1)

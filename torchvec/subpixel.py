@@ -9,7 +9,7 @@ squared error of a 128^2 render against a 4x4-supersampled one, and shading each
 
 So the direct renderer ranks pixels by the curvature of its first image (the largest
 absolute discrete Laplacian over the colour channels) and re-shades the most curved
-fraction: their visible pieces are cut along the pixel's 2x2 sub-grid
+fraction (:class:`Refinement`): their visible pieces are cut along a sub-grid of the pixel
 (:func:`split_into_cells`, differentiable: cut vertices are interpolated along the piece's
 edges), grouped per cell and shaded at one point per group, as whole pixels are.
 """
