@@ -140,29 +140,16 @@ class LightPolygons:
         return torch.repeat_interleave(torch.arange(len(self)), self.offsets[1:] - self.offsets[:-1])
 
 
-def _index_tensor(x, name: str, size: int) -> torch.Tensor:
+def _index_tensor(x, name: str, *shape: int) -> torch.Tensor:
+    """``x`` checked to be a CPU int64 tensor of ``shape`` (contiguous)."""
     if not isinstance(x, torch.Tensor):
         raise TypeError(f"{name} must be a torch.Tensor, got {type(x).__name__}")
     if x.dtype != torch.int64:
         raise TypeError(f"{name} must have dtype torch.int64, got {x.dtype}")
-    if x.dim() != 1 or x.shape[0] != size:
-        raise ValueError(f"{name} must have shape [{size}], got {list(x.shape)}")
+    if tuple(x.shape) != shape:
+        raise ValueError(f"{name} must have shape {list(shape)}, got {list(x.shape)}")
     if x.device.type != "cpu":
         raise ValueError(f"{name} must be on the CPU, got device {x.device}")
-    return x.contiguous()
-
-
-def _neighbor_table(x, num_faces: int) -> torch.Tensor:
-    if not isinstance(x, torch.Tensor):
-        raise TypeError(f"neighbors must be a torch.Tensor, got {type(x).__name__}")
-    if x.dtype != torch.int64:
-        raise TypeError(f"neighbors must have dtype torch.int64, got {x.dtype}")
-    if x.dim() != 2 or x.shape[0] != num_faces or x.shape[1] != 3:
-        raise ValueError(f"neighbors must have shape [{num_faces}, 3], got {list(x.shape)}")
-    if x.device.type != "cpu":
-        raise ValueError(f"neighbors must be on the CPU, got device {x.device}")
-    if bool(((x < -1) | (x >= num_faces)).any()):
-        raise ValueError(f"neighbors values must be -1 or a face index in [0, {num_faces})")
     return x.contiguous()
 
 
@@ -475,7 +462,9 @@ def visible_light_polygons(triangles, emitter, points, normals, own_face, bvh=No
     if closed is not None:
         closed = _index_tensor(closed, "closed", tri.shape[0])
     if neighbors is not None:
-        neighbors = _neighbor_table(neighbors, tri.shape[0])
+        neighbors = _index_tensor(neighbors, "neighbors", tri.shape[0], 3)
+        if bool(((neighbors < -1) | (neighbors >= tri.shape[0])).any()):
+            raise ValueError(f"neighbors values must be -1 or a face index in [0, {tri.shape[0]})")
     t = _run_engine(tri_d, emitter, pts.detach().contiguous(), nrm.detach().contiguous(), own_face, bvh, bool(subtract),
                     closed, neighbors)
     if t is None or t["pbeam"].shape[0] == 0:
