@@ -142,4 +142,23 @@ bool BackgroundGrid::query(const Box& box, double zmin, std::vector<std::int32_t
   return true;
 }
 
+bool BackgroundGrid::meets_nothing(const Box& box, double zmin) const {
+  const Cells& h = cover_grid_;
+  const int s0 = h.row(box.y0 - kMargin), s1 = h.row(box.y1 + kMargin);
+  const int d0 = h.column(box.x0 - kMargin), d1 = h.column(box.x1 + kMargin);
+  for (int r = s0; r <= s1; ++r)
+    for (int c = d0; c <= d1; ++c)
+      if (!(cover_[std::size_t(r) * h.n + c] < zmin)) return false;
+  const Cells& g = grid_;
+  const int r0 = g.row(box.y0 - kMargin), r1 = g.row(box.y1 + kMargin);
+  const int c0 = g.column(box.x0 - kMargin), c1 = g.column(box.x1 + kMargin);
+  for (int r = r0; r <= r1; ++r) {
+    for (int c = c0; c <= c1; ++c) {
+      for (const Entry e : lists_[std::size_t(r) * g.n + c])
+        if (generation_[e.id] == e.generation && boxes_[e.id].overlaps(box)) return false;
+    }
+  }
+  return true;
+}
+
 }  // namespace tv

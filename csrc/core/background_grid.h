@@ -39,6 +39,10 @@ class BackgroundGrid {
   // true when the bound of the cells under `box` is in front of `zmin`: then no covered
   // polygon whose box overlaps `box` reaches back to `zmin`.
   bool query(const Box& box, double zmin, std::vector<std::int32_t>& out) const;
+  // Whether a triangle with this box and nearest depth meets nothing: the bound of the
+  // cells under `box` is in front of `zmin` (see query) and no polygon listed there has
+  // a box overlapping `box`. The cheap test first, for a triangle not yet rounded or clipped.
+  bool meets_nothing(const Box& box, double zmin) const;
   // A covered polygon with this box and farthest depth is (or was) in the tree.
   void cover(const Box& box, double zmax);
   // Forget the covered polygons' bounds (before covering the live ones again).

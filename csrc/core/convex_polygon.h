@@ -6,6 +6,7 @@
 #include <vector>
 
 #include "fixed_point.h"
+#include "ring.h"
 
 namespace tv {
 
@@ -17,8 +18,9 @@ struct Vertex {
   std::int32_t line;
 };
 
-// Counter-clockwise convex polygon, no repeated or collinear consecutive vertices.
-using Ring = std::vector<Vertex>;
+// Counter-clockwise convex polygon, no repeated or collinear consecutive vertices. Eight
+// vertices fit inline (ring.h): a triangle cut by a few edges rarely has more.
+using Ring = SmallVector<Vertex, 8>;
 
 struct Box {
   i64 x0, y0, x1, y1;

@@ -1,6 +1,6 @@
-// Canonical edge lines: one pass over the edges with an open-addressing hash table (a
-// node-based std::unordered_map, one allocation per edge, cost a sixth of a whole
-// dragon run).
+// Canonical edge lines: an open-addressing hash table over the edges (a node-based
+// std::unordered_map, one allocation per edge, cost a sixth of a whole dragon run), and a
+// second pass that checks its tag matches with the cache misses fetched ahead.
 #include "edge_lines.h"
 
 #include <algorithm>
@@ -39,6 +39,12 @@ struct EdgeKey {
   }
 };
 
+EdgeKey edge_key(const double* tri, std::int64_t id) {
+  const double* v = tri + 9 * (id / 3);
+  const int e = int(id % 3);
+  return EdgeKey(v + 3 * e, v + 3 * ((e + 1) % 3));
+}
+
 // Whether fixed-point p lies exactly on the line a -> b. A double evaluation decides
 // most cases: coordinates are at most 2^31, so each product is within 2^11 of exact.
 bool on_line(const Point& a, const Point& b, const Point& p) {
@@ -49,8 +55,14 @@ bool on_line(const Point& a, const Point& b, const Point& p) {
 
 }  // namespace
 
-void canonical_edge_lines(const double* tri, std::int64_t n, const std::vector<Point>& window,
-                          std::vector<std::int32_t>& canon) {
+namespace {
+
+// One pass over the edges. With `verify`, a tag match is checked against the key re-read
+// from the triangles, and probing goes on past a mismatch: exact. Without, a tag match is
+// taken as the class and checked afterwards (verify_classes): the re-read is a cache miss
+// at random, a third of this function's time, and a later pass can fetch it ahead.
+template <bool verify>
+void find_classes(const double* tri, std::int64_t n, const std::vector<Point>& window, std::vector<std::int32_t>& canon) {
   const int k = int(window.size());
   canon.resize(std::size_t(3 * n));
   std::size_t cap = 16;
@@ -59,11 +71,6 @@ void canonical_edge_lines(const double* tri, std::int64_t n, const std::vector<P
   // (0 = empty). The key itself is re-read from the triangles on a tag match.
   std::vector<std::uint64_t> slots(cap, 0);
   const std::size_t mask = cap - 1;
-  auto key_of = [&](std::int64_t id) {
-    const double* v = tri + 9 * (id / 3);
-    const int e = int(id % 3);
-    return EdgeKey(v + 3 * e, v + 3 * ((e + 1) % 3));
-  };
   // The table is read at random: hash a few triangles ahead and fetch their slots early,
   // keeping the hashes (a ring of kAhead triangles) so each is computed once.
   constexpr std::int64_t kAhead = 16;
@@ -100,7 +107,6 @@ void canonical_edge_lines(const double* tri, std::int64_t n, const std::vector<P
           continue;
         }
       }
-      const EdgeKey key(p, q);
       const std::uint64_t h = hashes[e];
       const std::uint64_t tag = h >> 32;
       std::size_t s = std::size_t(h) & mask;
@@ -112,13 +118,39 @@ void canonical_edge_lines(const double* tri, std::int64_t n, const std::vector<P
           break;
         }
         const std::int64_t first = std::int64_t(slot & 0xffffffffull) - 1;
-        if ((slot >> 32) == tag && key_of(first) == key) {
+        if ((slot >> 32) == tag && (!verify || edge_key(tri, first) == EdgeKey(p, q))) {
           canon[id] = std::int32_t(first);
           break;
         }
       }
     }
   }
+}
+
+// Whether every edge taken into another's class by its tag alone has that edge's key.
+bool verify_classes(const double* tri, std::int64_t n, const std::vector<std::int32_t>& canon) {
+  constexpr std::int64_t kAhead = 64;  // edges: fetch the other edge's triangle early
+  const std::int64_t m = 3 * n;
+  for (std::int64_t id = 0; id < m; ++id) {
+    if (id + kAhead < m) {
+      const std::int64_t ahead = canon[std::size_t(id + kAhead)];
+      if (ahead < id + kAhead) __builtin_prefetch(tri + 9 * (ahead / 3) + 3 * (ahead % 3));
+    }
+    const std::int64_t first = canon[std::size_t(id)];
+    if (first >= id || first >= m) continue;  // its own class, or a window edge
+    if (!(edge_key(tri, first) == edge_key(tri, id))) return false;
+  }
+  return true;
+}
+
+}  // namespace
+
+void canonical_edge_lines(const double* tri, std::int64_t n, const std::vector<Point>& window,
+                          std::vector<std::int32_t>& canon) {
+  // Tags are 32 bits, so a wrong match comes about once in 10^4 dragon-sized beams: then
+  // the exact pass is run instead.
+  find_classes<false>(tri, n, window, canon);
+  if (!verify_classes(tri, n, canon)) find_classes<true>(tri, n, window, canon);
 }
 
 }  // namespace tv

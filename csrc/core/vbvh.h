@@ -59,6 +59,12 @@ class Vbvh {
   // Polygons whose box overlaps `box` and whose visible depth may be behind `zmin`.
   void query(const Box& box, double zmin, std::vector<std::int32_t>& polys) const;
 
+  // True when query(box, zmin) surely finds nothing, told from the background grid's
+  // depth bound and lists alone (big beams; false when the tree holds the window).
+  bool meets_nothing(const Box& box, double zmin) const {
+    return !background_in_tree_ && background_.meets_nothing(box, zmin);
+  }
+
   // Replace polygon `poly` by a balanced subtree of new polygons (paper Fig. 4). Appends
   // to `made` the ids of the polygons made, in the order of `pieces`.
   void replace(std::int32_t poly, std::vector<VisiblePolygon>& pieces, std::vector<std::int32_t>* made);

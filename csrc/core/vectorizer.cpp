@@ -171,6 +171,17 @@ struct DVert {
 };
 }  // namespace
 
+bool Vectorizer::hidden_before_clipping(std::int64_t t) const {
+  const double* v = tri_ + 9 * t;
+  Box b{INT64_MAX, INT64_MAX, INT64_MIN, INT64_MIN};
+  for (int k = 0; k < 3; ++k) {
+    if (!(std::fabs(v[3 * k]) <= kGuard && std::fabs(v[3 * k + 1]) <= kGuard)) return false;
+    const i64 x = to_fixed(v[3 * k]), y = to_fixed(v[3 * k + 1]);
+    b.x0 = std::min(b.x0, x), b.x1 = std::max(b.x1, x), b.y0 = std::min(b.y0, y), b.y1 = std::max(b.y1, y);
+  }
+  return tree_.meets_nothing(b, planes_[t].lo - depth_tol_);
+}
+
 bool Vectorizer::fixed_point_polygon(std::int64_t t, Ring& out) {
   const double* v = tri_ + 9 * t;
   out.clear();
@@ -376,6 +387,10 @@ void Vectorizer::insert(std::int64_t t64) {
   std::vector<Ring>& residuals = w_.residuals;
 
   maybe_rebuild();
+  // Most triangles of a big mesh are hidden (two thirds of the dragon's): reject those
+  // from the box of their rounded corners, before clipping and cutting anything. The
+  // clipped polygon lies inside that box, so the test is conservative.
+  if (hidden_before_clipping(t)) return;
   if (!fixed_point_polygon(t, tri)) return;
   const Box box = bounds(tri);
   const std::int64_t label = labels_[t];
@@ -542,16 +557,30 @@ void Vectorizer::insert(std::int64_t t64) {
 
 void Vectorizer::emit(VectorizeOutput& out) const {
   out.clear();
-  std::vector<Ring> rings;
+  std::vector<Ring> merged;
+  std::vector<const Ring*> rings;
   std::vector<std::int32_t> owners;
   for (const VisiblePolygon& p : tree_.polygons()) {
     if (p.node < 0) continue;
-    rings.push_back(p.ring);
+    rings.push_back(&p.ring);
     owners.push_back(p.owner);
   }
-  if (opt_.merge_convex) merge_convex_neighbours(rings, owners);
+  if (opt_.merge_convex) {
+    merged.reserve(rings.size());
+    for (const Ring* r : rings) merged.push_back(*r);
+    merge_convex_neighbours(merged, owners);
+    rings.clear();
+    for (const Ring& r : merged) rings.push_back(&r);
+  }
+  std::size_t vertices = 0;
+  for (const Ring* r : rings) vertices += r->size();
+  out.xy.reserve(2 * vertices);
+  out.prov.reserve(7 * vertices);
+  out.offsets.reserve(rings.size() + 1);
+  out.labels.reserve(rings.size());
+  out.triangle.reserve(rings.size());
   for (std::size_t k = 0; k < rings.size(); ++k) {
-    for (const Vertex& v : rings[k]) {
+    for (const Vertex& v : *rings[k]) {
       out.xy.push_back(to_double(v.p.x));
       out.xy.push_back(to_double(v.p.y));
       const ProvRec pr = prov(v.prov);

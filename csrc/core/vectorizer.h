@@ -77,6 +77,8 @@ class Vectorizer {
     }
   };
   bool fixed_point_polygon(std::int64_t t, Ring& out);
+  // Whether triangle t surely meets nothing in the tree (see Vbvh::meets_nothing).
+  bool hidden_before_clipping(std::int64_t t) const;
   void maybe_rebuild();
   void clip_to_window(Ring& poly);
   std::int32_t snap(std::int32_t prov, Point& p);
