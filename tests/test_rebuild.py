@@ -227,8 +227,11 @@ def dragon_pixels():
 def test_matches_recompute_vertices_on_the_dragon(dragon_pixels):
     tri, polys = dragon_pixels
     window = torch.tensor([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]], dtype=D)
-    found = _assert_same_as_oracle(polys.provenance, tri, window, polys.grid, grad_rel=1e-10)  # see the bunny
-    _assert_near_exact_where_they_differ(polys.provenance, tri, window, polys.grid, *found, rel=1e-10)
+    # As on the bunny; which crossings the tiles have depends on the engine's cut order,
+    # and after a change of it the torch oracle's worst gradient was 1.6e-10 from exact
+    # (the fused one 5e-11).
+    found = _assert_same_as_oracle(polys.provenance, tri, window, polys.grid, grad_rel=3e-10)
+    _assert_near_exact_where_they_differ(polys.provenance, tri, window, polys.grid, *found, rel=3e-10)
     # and through the areas, as the renderer uses them
     w = torch.randn(len(polys), dtype=D, generator=torch.Generator().manual_seed(5))
     grads = []

@@ -382,7 +382,7 @@ void Vectorizer::insert(std::int64_t t64) {
   std::vector<int>& s = w_.s;
   std::vector<i128>& c = w_.c;
   std::vector<double>& d = w_.d;
-  std::vector<std::int32_t>&leaves = w_.leaves, &visible = w_.visible, &made = w_.made;
+  std::vector<std::int32_t>&leaves = w_.leaves, &visible = w_.visible;
   std::vector<VisiblePolygon>& pieces = w_.pieces;
   std::vector<Ring>& residuals = w_.residuals;
 
@@ -519,40 +519,94 @@ void Vectorizer::insert(std::int64_t t64) {
       }
     }
     if (whole) {
+      // Split (Algo. 1 lines 10-15) later, once it is known whether the triangle's
+      // pieces merge: the host is then replaced by its residuals alone, and the pieces
+      // that would have been made only to be removed again are never made.
       visible_area += twice_area(cur);
-      pieces.push_back(VisiblePolygon{cur, t, -1, ring_zmax(t, cur)});
+      Pending& p = next_pending();
+      p.leaf = leaf;
+      p.owner = old;
+      p.overlap = cur;
+      p.residuals.clear();
+      for (Ring& r : residuals) p.residuals.push_back(std::move(r));
+      continue;
     }
     for (Ring& r : residuals) {
       const double zmax = ring_zmax(old, r);  // before the ring is moved from
       pieces.push_back(VisiblePolygon{std::move(r), old, -1, zmax});
     }
     // Split (Algo. 1 lines 10-15): the host's leaf becomes a subtree of the pieces.
-    made.clear();
-    tree_.replace(leaf, pieces, &made);
-    if (whole) visible.push_back(made[0]);
+    tree_.replace(leaf, pieces, nullptr);
   }
 
   // Merge (Algo. 1 lines 18-25): the triangle is wholly visible, so its pieces become one
-  // leaf, the one closest to the root. The area test also covers parts of the triangle
-  // hidden in subtrees the depth bound pruned; its slack is the rounding of the crossings.
-  if (blocked || visible.size() < 2) return;
-  i128 perimeter = 0;
-  for (std::size_t j = 0; j < nt; ++j) {
-    const Point& a = tri[j].p;
-    const Point& b = tri[j + 1 == nt ? 0 : j + 1].p;
-    perimeter += i128(std::llabs(b.x - a.x) + std::llabs(b.y - a.y));
+  // leaf. The area test also covers parts of the triangle hidden in subtrees the depth
+  // bound pruned; its slack is the rounding of the crossings.
+  const std::size_t num_pending = w_.pending_count, num_pieces = visible.size() + num_pending;
+  w_.pending_count = 0;
+  bool merge = !blocked && num_pieces >= 2;
+  if (merge) {
+    i128 perimeter = 0;
+    for (std::size_t j = 0; j < nt; ++j) {
+      const Point& a = tri[j].p;
+      const Point& b = tri[j + 1 == nt ? 0 : j + 1].p;
+      perimeter += i128(std::llabs(b.x - a.x) + std::llabs(b.y - a.y));
+    }
+    const i128 slack = 4 * i128(num_pieces + 1) * (perimeter + 1);
+    merge = visible_area + slack >= twice_area(tri);
   }
-  const i128 slack = 4 * i128(visible.size() + 1) * (perimeter + 1);
-  if (visible_area + slack < twice_area(tri)) return;
-  // The paper keeps the piece closest to the root. The tree is kept balanced (Vbvh
-  // rotates), so the pieces' depths differ little, and finding them walked a dozen
-  // parent links per triangle, in cache misses, for no measurable gain in the queries
-  // (nodes visited per query: 32.6 either way at 400k triangles): keep the first.
-  const std::int32_t keep = visible[0];
+  if (!merge) {  // each host becomes the triangle's piece and the host's residuals
+    for (std::size_t k = 0; k < num_pending; ++k) {
+      Pending& p = w_.pending[k];
+      pieces.clear();
+      pieces.push_back(VisiblePolygon{p.overlap, t, -1, ring_zmax(t, p.overlap)});
+      for (Ring& r : p.residuals) pieces.push_back(VisiblePolygon{r, p.owner, -1, ring_zmax(p.owner, r)});
+      tree_.replace(p.leaf, pieces, nullptr);
+    }
+    return;
+  }
+  // The whole triangle takes the place of one piece: a host taken over whole (no tree
+  // change but the refit), else a host left with residuals. The paper keeps the piece
+  // closest to the root; the tree is kept balanced (Vbvh rotates), so the pieces' depths
+  // differ little, and finding them walked a dozen parent links per triangle, in cache
+  // misses, for no measurable gain in the queries (32.6 nodes per query either way at
+  // 400k triangles).
+  VisiblePolygon whole_triangle{tri, t, -1, ring_zmax(t, tri)};
+  bool placed = false;
   for (const std::int32_t leaf : visible) {
-    if (leaf != keep) tree_.remove(leaf);
+    if (!placed) {
+      tree_.set_leaf(leaf, whole_triangle);
+      placed = true;
+    } else {
+      tree_.remove(leaf);
+    }
   }
-  tree_.set_leaf(keep, VisiblePolygon{tri, t, -1, ring_zmax(t, tri)});
+  for (std::size_t k = 0; k < num_pending; ++k) {
+    Pending& p = w_.pending[k];
+    if (!p.residuals.empty()) continue;
+    if (!placed) {
+      tree_.set_leaf(p.leaf, whole_triangle);
+      placed = true;
+    } else {
+      tree_.remove(p.leaf);
+    }
+  }
+  for (std::size_t k = 0; k < num_pending; ++k) {
+    Pending& p = w_.pending[k];
+    if (p.residuals.empty()) continue;
+    pieces.clear();
+    for (Ring& r : p.residuals) pieces.push_back(VisiblePolygon{r, p.owner, -1, ring_zmax(p.owner, r)});
+    if (!placed) {
+      pieces.push_back(whole_triangle);
+      placed = true;
+    }
+    tree_.replace(p.leaf, pieces, nullptr);
+  }
+}
+
+Vectorizer::Pending& Vectorizer::next_pending() {
+  if (w_.pending_count == w_.pending.size()) w_.pending.emplace_back();
+  return w_.pending[w_.pending_count++];
 }
 
 void Vectorizer::emit(VectorizeOutput& out) const {

@@ -89,13 +89,24 @@ class Vectorizer {
   double ring_zmax(std::int32_t owner, const Ring& r) const;
   std::int64_t label_of(std::int32_t owner) const { return owner < 0 ? -1 : labels_[owner]; }
 
+  // A host that the triangle being inserted covers in part, wholly in front: its split
+  // waits until the triangle is done (see insert).
+  struct Pending {
+    std::int32_t leaf, owner;
+    Ring overlap;                // the triangle's piece over the host
+    std::vector<Ring> residuals;  // what is left of the host
+  };
+  Pending& next_pending();
+
   // Per-insertion scratch, reused so the hot loop does not allocate (one engine per thread).
   struct Scratch {
+    std::vector<Pending> pending;  // the first pending_count are in use
+    std::size_t pending_count = 0;
     Ring tri, cur, left, right, front, back;
     std::vector<int> s;
     std::vector<i128> c;
     std::vector<double> d;
-    std::vector<std::int32_t> leaves, visible, made;
+    std::vector<std::int32_t> leaves, visible;
     std::vector<VisiblePolygon> pieces;
     std::vector<Ring> residuals;
     std::vector<Point> cut_a, cut_b;
