@@ -345,56 +345,57 @@ void Vbvh::rotate(std::int32_t a) {
 }
 
 void Vbvh::rebuild() {
-  std::vector<std::int32_t> ids;
-  ids.reserve(std::size_t(leaf_count()));
+  // The build sorts compact (centre, id) records, not ids into the boxes: partitioning
+  // through an indirection read the boxes at random, half of the rebuild's time.
+  std::vector<RebuildItem>& items = rebuild_items_;
+  items.clear();
   rebuild_boxes_.resize(polys_.size());
   for (std::size_t i = 0; i < polys_.size(); ++i) {
     if (polys_[i].node < 0 || polys_[i].node == kBackground) continue;
-    ids.push_back(std::int32_t(i));
-    rebuild_boxes_[i] = bounds(polys_[i].ring);
+    const Box b = bounds(polys_[i].ring);
+    rebuild_boxes_[i] = b;
+    items.push_back(RebuildItem{std::int32_t((b.x0 >> 1) + (b.x1 >> 1)), std::int32_t((b.y0 >> 1) + (b.y1 >> 1)),
+                                std::int32_t(i)});
   }
   nodes_.clear();
   free_nodes_.clear();
   background_.clear_cover();  // build_balanced covers the live polygons again
-  if (ids.empty()) {
+  if (items.empty()) {
     root_ = kNoRoot;
     return;
   }
   Box box;
   double zmax;
-  const std::int32_t ref = build_balanced(ids, 0, ids.size(), box, zmax);
+  const std::int32_t ref = build_balanced(items, 0, items.size(), box, zmax);
   attach(-1, 0, ref, box, zmax);
 }
 
-std::int32_t Vbvh::build_balanced(std::vector<std::int32_t>& ids, std::size_t lo, std::size_t hi, Box& box,
+std::int32_t Vbvh::build_balanced(std::vector<RebuildItem>& items, std::size_t lo, std::size_t hi, Box& box,
                                   double& zmax) {
   if (hi - lo == 1) {
-    box = rebuild_boxes_[ids[lo]];
-    zmax = polys_[ids[lo]].zmax;
+    const std::int32_t id = items[lo].id;
+    box = rebuild_boxes_[id];
+    zmax = polys_[id].zmax;
     cover(box, zmax);
-    return ~ids[lo];
+    return ~id;
   }
   // Split at the median centre along the longer axis of the centres' extent.
-  i64 x0 = INT64_MAX, y0 = INT64_MAX, x1 = INT64_MIN, y1 = INT64_MIN;
+  std::int32_t x0 = INT32_MAX, y0 = INT32_MAX, x1 = INT32_MIN, y1 = INT32_MIN;
   for (std::size_t i = lo; i < hi; ++i) {
-    const Box& b = rebuild_boxes_[ids[i]];
-    const i64 cx = (b.x0 >> 1) + (b.x1 >> 1), cy = (b.y0 >> 1) + (b.y1 >> 1);
-    x0 = std::min(x0, cx), x1 = std::max(x1, cx), y0 = std::min(y0, cy), y1 = std::max(y1, cy);
+    const RebuildItem& it = items[i];
+    x0 = std::min(x0, it.cx), x1 = std::max(x1, it.cx), y0 = std::min(y0, it.cy), y1 = std::max(y1, it.cy);
   }
-  const bool by_x = (x1 - x0) >= (y1 - y0);
+  const bool by_x = i64(x1) - x0 >= i64(y1) - y0;
   const std::size_t mid = (lo + hi) / 2;
-  std::nth_element(ids.begin() + std::ptrdiff_t(lo), ids.begin() + std::ptrdiff_t(mid),
-                   ids.begin() + std::ptrdiff_t(hi), [&](std::int32_t a, std::int32_t b) {
-                     const Box& A = rebuild_boxes_[a];
-                     const Box& B = rebuild_boxes_[b];
-                     return by_x ? (A.x0 >> 1) + (A.x1 >> 1) < (B.x0 >> 1) + (B.x1 >> 1)
-                                 : (A.y0 >> 1) + (A.y1 >> 1) < (B.y0 >> 1) + (B.y1 >> 1);
+  std::nth_element(items.begin() + std::ptrdiff_t(lo), items.begin() + std::ptrdiff_t(mid),
+                   items.begin() + std::ptrdiff_t(hi), [by_x](const RebuildItem& a, const RebuildItem& b) {
+                     return by_x ? a.cx < b.cx : a.cy < b.cy;
                    });
   const std::int32_t id = new_node();
   Box bl, br;
   double zl, zr;
-  const std::int32_t l = build_balanced(ids, lo, mid, bl, zl);
-  const std::int32_t r = build_balanced(ids, mid, hi, br, zr);
+  const std::int32_t l = build_balanced(items, lo, mid, bl, zl);
+  const std::int32_t r = build_balanced(items, mid, hi, br, zr);
   attach(id, 0, l, bl, zl);
   attach(id, 1, r, br, zr);
   box = join(bl, br);

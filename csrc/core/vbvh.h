@@ -105,7 +105,11 @@ class Vbvh {
   // Node `id`'s taller child (a node) gives its taller child to `id` and takes `id`'s
   // other child in exchange: one step closer to balance, and no box above `id` changes.
   void rotate(std::int32_t id);
-  std::int32_t build_balanced(std::vector<std::int32_t>& ids, std::size_t lo, std::size_t hi, Box& box, double& zmax);
+  struct RebuildItem {
+    std::int32_t cx, cy;  // box centre, halved coordinates
+    std::int32_t id;      // polygon
+  };
+  std::int32_t build_balanced(std::vector<RebuildItem>& items, std::size_t lo, std::size_t hi, Box& box, double& zmax);
   std::int32_t build(std::vector<VisiblePolygon>& pieces, std::size_t lo, std::size_t hi, std::vector<std::int32_t>* made,
                      Box& box, double& zmax);
   // Hang polygon `poly` (covered) in the tree: beside the covered leaf the last query met
@@ -134,6 +138,7 @@ class Vbvh {
   mutable std::vector<std::int32_t> stack_;
   mutable std::int32_t near_ = -1;  // a covered leaf the last query met, or -1
   std::vector<Box> rebuild_boxes_;
+  std::vector<RebuildItem> rebuild_items_;
 };
 
 }  // namespace tv

@@ -173,12 +173,11 @@ struct DVert {
 
 bool Vectorizer::hidden_before_clipping(std::int64_t t) const {
   const double* v = tri_ + 9 * t;
-  Box b{INT64_MAX, INT64_MAX, INT64_MIN, INT64_MIN};
-  for (int k = 0; k < 3; ++k) {
-    if (!(std::fabs(v[3 * k]) <= kGuard && std::fabs(v[3 * k + 1]) <= kGuard)) return false;
-    const i64 x = to_fixed(v[3 * k]), y = to_fixed(v[3 * k + 1]);
-    b.x0 = std::min(b.x0, x), b.x1 = std::max(b.x1, x), b.y0 = std::min(b.y0, y), b.y1 = std::max(b.y1, y);
-  }
+  const double x0 = std::min({v[0], v[3], v[6]}), x1 = std::max({v[0], v[3], v[6]});
+  const double y0 = std::min({v[1], v[4], v[7]}), y1 = std::max({v[1], v[4], v[7]});
+  if (!(x0 >= -kGuard && x1 <= kGuard && y0 >= -kGuard && y1 <= kGuard)) return false;
+  // Rounding is monotone: the box of the rounded corners is the rounded box.
+  const Box b{to_fixed(x0), to_fixed(y0), to_fixed(x1), to_fixed(y1)};
   return tree_.meets_nothing(b, planes_[t].lo - depth_tol_);
 }
 

@@ -25,12 +25,23 @@ at::Tensor vector_to_tensor(const std::vector<T>& v, std::vector<std::int64_t> s
   return t;
 }
 
-inline std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor> to_tensors(const tv::VectorizeOutput& o) {
+// A tensor that owns the vector's storage instead of a copy of it: for outputs sized
+// exactly (reserved up front), where a copy of a whole beam's output is pure cost.
+template <class T>
+at::Tensor adopt_as_tensor(std::vector<T>&& v, std::vector<std::int64_t> shape, at::ScalarType dtype) {
+  TORCH_CHECK(sizeof(T) == c10::elementSize(dtype), "adopt_as_tensor: element size mismatch");
+  if (v.empty()) return at::empty(shape, at::TensorOptions().dtype(dtype));
+  auto* owner = new std::vector<T>(std::move(v));
+  return at::from_blob(
+      owner->data(), shape, [owner](void*) { delete owner; }, at::TensorOptions().dtype(dtype));
+}
+
+inline std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor> to_tensors(tv::VectorizeOutput&& o) {
   const std::int64_t v = std::int64_t(o.xy.size() / 2);
   const std::int64_t p = std::int64_t(o.labels.size());
-  return {vector_to_tensor(o.xy, {v, 2}, at::kDouble), vector_to_tensor(o.offsets, {p + 1}, at::kLong),
-          vector_to_tensor(o.labels, {p}, at::kLong), vector_to_tensor(o.triangle, {p}, at::kLong),
-          vector_to_tensor(o.prov, {v, 7}, at::kLong)};
+  return {adopt_as_tensor(std::move(o.xy), {v, 2}, at::kDouble), adopt_as_tensor(std::move(o.offsets), {p + 1}, at::kLong),
+          adopt_as_tensor(std::move(o.labels), {p}, at::kLong), adopt_as_tensor(std::move(o.triangle), {p}, at::kLong),
+          adopt_as_tensor(std::move(o.prov), {v, 7}, at::kLong)};
 }
 
 }  // namespace tvt

@@ -36,7 +36,7 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor> vectorize
   engine.insert_all();
   tv::VectorizeOutput out;
   engine.emit(out);
-  return to_tensors(out);
+  return to_tensors(std::move(out));
 }
 
 }  // namespace tvt
