@@ -13,7 +13,7 @@ import torch
 import oracle
 import torchvec
 from vectorize_checks import assert_valid
-from scenes import Scene, depth_layered_labels, hexagon_window, oracle_scenes, slanted_slabs, triangle_window
+from scenes import Scene, depth_layered_labels, hexagon_window, oracle_scenes, slanted_slabs, snap, triangle_window
 
 SCENES = oracle_scenes()
 IDS = [s.name for s in SCENES]
@@ -71,6 +71,24 @@ def test_custom_window_empty_and_full(shape):
     assert_valid(vis, 1, scene.window_area)
     assert np.all(vis.triangle.numpy() == 0)
     assert float(vis.visible_area_per_triangle(1)[0]) == pytest.approx(scene.window_area, rel=1e-9)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_polygons_of_many_vertices_against_the_oracle(seed):
+    # The engine keeps up to 8 vertices of a polygon inline and moves longer ones to the
+    # heap (csrc/core/ring.h). A 24-gon window gives polygons far past 8 from the first
+    # cut on, so both storages and the moves between them are exercised here.
+    ang = 0.05 * seed + np.arange(24) * (2 * np.pi / 24)
+    window = snap(np.stack([0.97 * np.cos(ang), 0.97 * np.sin(ang)], axis=1))
+    base = slanted_slabs(1200 + seed, n=3 + seed)  # few: the background keeps window corners
+    scene = Scene(f"24-gon-{seed}", base.triangles, window=window)
+    for merge in (False, True):
+        vis = _run(scene, merge_convex=merge)
+        assert_valid(vis, len(scene.triangles), scene.window_area, triangles=scene.triangles)
+        sizes = np.diff(vis.offsets.numpy())
+        assert sizes.max() > 8, "some polygon has more vertices than fit inline"
+        want = oracle.visible_area_per_triangle(scene.triangles, window)
+        np.testing.assert_allclose(vis.visible_area_per_triangle(len(scene.triangles)).numpy(), want, atol=1e-5)
 
 
 @pytest.mark.parametrize("seed", range(10))
