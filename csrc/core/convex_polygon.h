@@ -79,28 +79,51 @@ inline void assign_lines(const std::vector<Cut>& cuts, const Ring& in, std::int3
 }
 }  // namespace detail
 
+namespace detail {
+// Which vertices of a part being built lie on the cut: bits of a word for the usual
+// polygon, a vector for a longer one. (They were thread_local vectors: in a shared
+// library every such access is a call, and this runs for every cut.)
+class OnCutFlags {
+ public:
+  explicit OnCutFlags(std::size_t capacity) : wide_(capacity > 64) {
+    if (wide_) flags_.clear();
+  }
+  void push(std::size_t k, bool on) {
+    if (wide_) {
+      flags_.push_back(on);
+    } else if (on) {
+      bits_ |= std::uint64_t(1) << k;
+    }
+  }
+  bool operator[](std::size_t k) const { return wide_ ? flags_[k] != 0 : ((bits_ >> k) & 1) != 0; }
+
+ private:
+  bool wide_;
+  std::uint64_t bits_ = 0;
+  std::vector<char> flags_;
+};
+}  // namespace detail
+
 template <class NewCrossing>
 void split_exact(const Ring& in, const std::vector<int>& s, const std::vector<i128>& c, std::int32_t cut_line,
                  Ring& left, Ring& right, NewCrossing&& new_crossing) {
   // Written straight into the parts (this runs for every cut, the pixel cells' too):
   // each vertex first takes the line of the input edge it starts, as in assign_lines, and
   // a second pass gives the cut's line to the edges joining two points on the cut.
-  thread_local std::vector<char> l_on, r_on;
+  const std::size_t n = in.size();
+  detail::OnCutFlags l_on(n + 2), r_on(n + 2);  // a part has at most n + 2 vertices
   left.clear();
   right.clear();
-  l_on.clear();
-  r_on.clear();
-  const std::size_t n = in.size();
   for (std::size_t i = 0; i < n; ++i) {
     const std::size_t j = (i + 1 == n) ? 0 : i + 1;
     const Vertex& v = in[i];
-    if (s[i] >= 0) left.push_back(v), l_on.push_back(s[i] == 0);
-    if (s[i] <= 0) right.push_back(v), r_on.push_back(s[i] == 0);
+    if (s[i] >= 0) l_on.push(left.size(), s[i] == 0), left.push_back(v);
+    if (s[i] <= 0) r_on.push(right.size(), s[i] == 0), right.push_back(v);
     if (s[i] * s[j] < 0) {
       Vertex x{crossing_point(v.p, in[j].p, c[i], c[j]), -1, v.line};
       x.prov = new_crossing(v.line, x.p);
-      left.push_back(x), l_on.push_back(true);
-      right.push_back(x), r_on.push_back(true);
+      l_on.push(left.size(), true), left.push_back(x);
+      r_on.push(right.size(), true), right.push_back(x);
     }
   }
   for (std::size_t k = 0, m = left.size(); k < m; ++k)

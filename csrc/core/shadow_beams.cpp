@@ -705,8 +705,16 @@ void run_beam(const ShadowInputs& in, const ShadowBeams& beams, std::int64_t bi,
     const double x0 = std::min({xyz[0][0], xyz[1][0], xyz[2][0]}), x1 = std::max({xyz[0][0], xyz[1][0], xyz[2][0]});
     const double y0 = std::min({xyz[0][1], xyz[1][1], xyz[2][1]}), y1 = std::max({xyz[0][1], xyz[1][1], xyz[2][1]});
     if (x1 < -1.0 || x0 > 1.0 || y1 < -1.0 || y0 > 1.0 || separated(xyz, win, k)) return;
-    for (int j = 0; j < 3; ++j) tri.insert(tri.end(), xyz[j], xyz[j] + 3);
-    for (int j = 0; j < 3; ++j) rel.insert(rel.end(), d[j], d[j] + 3);
+    // Element by element: a range insert of 3 doubles is a call into libc's memmove.
+    const std::size_t at = tri.size();
+    tri.resize(at + 9);
+    rel.resize(at + 9);
+    for (int j = 0; j < 3; ++j) {
+      for (int c = 0; c < 3; ++c) {
+        tri[at + 3 * j + c] = xyz[j][c];
+        rel[at + 3 * j + c] = d[j][c];
+      }
+    }
     labels.push_back(label);
     pieces.push_back(pc);
   };
