@@ -22,19 +22,23 @@ struct EdgeKey {
     x0 = a[0] + 0.0, y0 = a[1] + 0.0, x1 = b[0] + 0.0, y1 = b[1] + 0.0;
   }
   bool operator==(const EdgeKey& o) const { return x0 == o.x0 && y0 == o.y0 && x1 == o.x1 && y1 == o.y1; }
-  // splitmix64 steps: mesh coordinates share most of their bits, a plain xor collides.
+  // Mesh coordinates share most of their bits, so a plain xor collides: each word is
+  // folded in by a multiply, and a splitmix64 finaliser spreads the result (a full
+  // splitmix64 per word cost twice the multiplies; classes of the 100k dragon 14.8 ->
+  // 13.1 ms).
   std::uint64_t hash() const {
-    std::uint64_t h = 0;
+    std::uint64_t h = 0x9e3779b97f4a7c15ull;
     for (double v : {x0, y0, x1, y1}) {
       std::uint64_t bits;
       std::memcpy(&bits, &v, sizeof bits);
-      h ^= bits;
-      h ^= h >> 30;
-      h *= 0xbf58476d1ce4e5b9ull;
-      h ^= h >> 27;
-      h *= 0x94d049bb133111ebull;
-      h ^= h >> 31;
+      h = (h ^ bits) * 0xbf58476d1ce4e5b9ull;
+      h ^= h >> 29;
     }
+    h ^= h >> 30;
+    h *= 0xbf58476d1ce4e5b9ull;
+    h ^= h >> 27;
+    h *= 0x94d049bb133111ebull;
+    h ^= h >> 31;
     return h;
   }
 };
