@@ -133,6 +133,10 @@ bool BackgroundGrid::query(const Box& box, double zmin, std::vector<std::int32_t
       l.resize(keep);
     }
   }
+  return cover_in_front(box, zmin);
+}
+
+bool BackgroundGrid::cover_in_front(const Box& box, double zmin) const {
   const Cells& h = cover_grid_;
   const int s0 = h.row(box.y0 - kMargin), s1 = h.row(box.y1 + kMargin);
   const int d0 = h.column(box.x0 - kMargin), d1 = h.column(box.x1 + kMargin);
@@ -143,12 +147,7 @@ bool BackgroundGrid::query(const Box& box, double zmin, std::vector<std::int32_t
 }
 
 bool BackgroundGrid::meets_nothing(const Box& box, double zmin) const {
-  const Cells& h = cover_grid_;
-  const int s0 = h.row(box.y0 - kMargin), s1 = h.row(box.y1 + kMargin);
-  const int d0 = h.column(box.x0 - kMargin), d1 = h.column(box.x1 + kMargin);
-  for (int r = s0; r <= s1; ++r)
-    for (int c = d0; c <= d1; ++c)
-      if (!(cover_[std::size_t(r) * h.n + c] < zmin)) return false;
+  if (!cover_in_front(box, zmin)) return false;
   const Cells& g = grid_;
   const int r0 = g.row(box.y0 - kMargin), r1 = g.row(box.y1 + kMargin);
   const int c0 = g.column(box.x0 - kMargin), c1 = g.column(box.x1 + kMargin);

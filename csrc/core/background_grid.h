@@ -64,6 +64,8 @@ class BackgroundGrid {
     int column(i64 x) const;
     int row(i64 y) const;
   };
+  // Whether the depth bound of every cell under `box` is in front of `zmin`.
+  bool cover_in_front(const Box& box, double zmin) const;
   // Calls f(cell) for every list cell the ring, grown by kMargin, touches (a superset).
   template <class F>
   void for_each_cell(const Ring& ring, F&& f) const;
