@@ -176,8 +176,11 @@ bool Vectorizer::hidden_before_clipping(std::int64_t t) const {
   const double x0 = std::min({v[0], v[3], v[6]}), x1 = std::max({v[0], v[3], v[6]});
   const double y0 = std::min({v[1], v[4], v[7]}), y1 = std::max({v[1], v[4], v[7]});
   if (!(x0 >= -kGuard && x1 <= kGuard && y0 >= -kGuard && y1 <= kGuard)) return false;
-  // Rounding is monotone: the box of the rounded corners is the rounded box.
-  const Box b{to_fixed(x0), to_fixed(y0), to_fixed(x1), to_fixed(y1)};
+  // Rounding is monotone: the box of the rounded corners is the rounded box. The clipped
+  // polygon's crossings round to points between their edge's ends, but a crossing snapped
+  // to a window corner may sit a unit or two outside: grow the box by a few units.
+  constexpr i64 kSlack = 4;
+  const Box b{to_fixed(x0) - kSlack, to_fixed(y0) - kSlack, to_fixed(x1) + kSlack, to_fixed(y1) + kSlack};
   return tree_.meets_nothing(b, planes_[t].lo - depth_tol_);
 }
 
@@ -388,7 +391,8 @@ void Vectorizer::insert(std::int64_t t64) {
   maybe_rebuild();
   // Most triangles of a big mesh are hidden (two thirds of the dragon's): reject those
   // from the box of their rounded corners, before clipping and cutting anything. The
-  // clipped polygon lies inside that box, so the test is conservative.
+  // clipped polygon lies inside that box grown by a few units (hidden_before_clipping),
+  // so the test is conservative.
   if (hidden_before_clipping(t)) return;
   if (!fixed_point_polygon(t, tri)) return;
   const Box box = bounds(tri);
