@@ -348,4 +348,5 @@ class Renderer(torch.nn.Module):
                       refine=self.refine)
 
     def extra_repr(self) -> str:
-        return f"mode={self.mode!r}, tile={self.tile}, aovs={self.aovs}, split_penetrating={self.split_penetrating}"
+        return (f"mode={self.mode!r}, tile={self.tile}, aovs={self.aovs}, split_penetrating={self.split_penetrating}, "
+                f"refine={self.refine!r}")

@@ -22,6 +22,10 @@ int BackgroundGrid::Cells::row(i64 y) const {
   return y < area.y0 ? 0 : int(std::min<i64>((y - area.y0) / h, n - 1));
 }
 
+BackgroundGrid::Cells::Span BackgroundGrid::Cells::span(const Box& b) const {
+  return Span{row(b.y0 - kMargin), row(b.y1 + kMargin), column(b.x0 - kMargin), column(b.x1 + kMargin)};
+}
+
 void BackgroundGrid::reset(const Box& area, int cells, int cover_cells) {
   grid_.set(area, cells);
   cover_grid_.set(area, cover_cells);
@@ -38,8 +42,7 @@ template <class F>
 void BackgroundGrid::for_each_cell(const Ring& ring, F&& f) const {
   const Box b = bounds(ring);
   const Cells& g = grid_;
-  const int r0 = g.row(b.y0 - kMargin), r1 = g.row(b.y1 + kMargin);
-  const int c0 = g.column(b.x0 - kMargin), c1 = g.column(b.x1 + kMargin);
+  const auto [r0, r1, c0, c1] = g.span(b);
   if (r0 == r1 || c0 == c1) {  // one row or column: the box's cells are the ring's
     for (int r = r0; r <= r1; ++r)
       for (int c = c0; c <= c1; ++c) f(r * g.n + c);
@@ -96,8 +99,7 @@ void BackgroundGrid::remove(std::int32_t id) {
 
 void BackgroundGrid::cover(const Box& box, double zmax) {
   const Cells& g = cover_grid_;
-  const int r0 = g.row(box.y0 - kMargin), r1 = g.row(box.y1 + kMargin);
-  const int c0 = g.column(box.x0 - kMargin), c1 = g.column(box.x1 + kMargin);
+  const auto [r0, r1, c0, c1] = g.span(box);
   for (int r = r0; r <= r1; ++r) {
     for (int c = c0; c <= c1; ++c) {
       double& z = cover_[std::size_t(r) * g.n + c];
@@ -114,8 +116,7 @@ bool BackgroundGrid::query(const Box& box, double zmin, std::vector<std::int32_t
     epoch_ = 1;
   }
   const Cells& g = grid_;
-  const int r0 = g.row(box.y0 - kMargin), r1 = g.row(box.y1 + kMargin);
-  const int c0 = g.column(box.x0 - kMargin), c1 = g.column(box.x1 + kMargin);
+  const auto [r0, r1, c0, c1] = g.span(box);
   const bool one_cell = r0 == r1 && c0 == c1;  // then no polygon is met twice
   for (int r = r0; r <= r1; ++r) {
     for (int c = c0; c <= c1; ++c) {
@@ -138,8 +139,7 @@ bool BackgroundGrid::query(const Box& box, double zmin, std::vector<std::int32_t
 
 bool BackgroundGrid::cover_in_front(const Box& box, double zmin) const {
   const Cells& h = cover_grid_;
-  const int s0 = h.row(box.y0 - kMargin), s1 = h.row(box.y1 + kMargin);
-  const int d0 = h.column(box.x0 - kMargin), d1 = h.column(box.x1 + kMargin);
+  const auto [s0, s1, d0, d1] = h.span(box);
   for (int r = s0; r <= s1; ++r)
     for (int c = d0; c <= d1; ++c)
       if (!(cover_[std::size_t(r) * h.n + c] < zmin)) return false;
@@ -149,8 +149,7 @@ bool BackgroundGrid::cover_in_front(const Box& box, double zmin) const {
 bool BackgroundGrid::meets_nothing(const Box& box, double zmin) const {
   if (!cover_in_front(box, zmin)) return false;
   const Cells& g = grid_;
-  const int r0 = g.row(box.y0 - kMargin), r1 = g.row(box.y1 + kMargin);
-  const int c0 = g.column(box.x0 - kMargin), c1 = g.column(box.x1 + kMargin);
+  const auto [r0, r1, c0, c1] = g.span(box);
   for (int r = r0; r <= r1; ++r) {
     for (int c = c0; c <= c1; ++c) {
       for (const Entry e : lists_[std::size_t(r) * g.n + c])

@@ -63,6 +63,11 @@ class BackgroundGrid {
     void set(const Box& a, int cells);
     int column(i64 x) const;
     int row(i64 y) const;
+    // The rows r0..r1 and columns c0..c1 of the cells that `b`, grown by kMargin, meets.
+    struct Span {
+      int r0, r1, c0, c1;
+    };
+    Span span(const Box& b) const;
   };
   // Whether the depth bound of every cell under `box` is in front of `zmin`.
   bool cover_in_front(const Box& box, double zmin) const;

@@ -85,9 +85,7 @@ namespace detail {
 // library every such access is a call, and this runs for every cut.)
 class OnCutFlags {
  public:
-  explicit OnCutFlags(std::size_t capacity) : wide_(capacity > 64) {
-    if (wide_) flags_.clear();
-  }
+  explicit OnCutFlags(std::size_t capacity) : wide_(capacity > 64) {}
   void push(std::size_t k, bool on) {
     if (wide_) {
       flags_.push_back(on);

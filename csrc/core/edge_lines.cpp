@@ -57,10 +57,6 @@ bool on_line(const Point& a, const Point& b, const Point& p) {
   return orient(a, b, p) == 0;
 }
 
-}  // namespace
-
-namespace {
-
 // One pass over the edges. With `verify`, a tag match is checked against the key re-read
 // from the triangles, and probing goes on past a mismatch: exact. Without, a tag match is
 // taken as the class and checked afterwards (verify_classes): the re-read is a cache miss

@@ -214,22 +214,20 @@ void Vbvh::query(const Box& box, double zmin, std::vector<std::int32_t>& polys) 
   if (polys.size() > first_covered) near_ = polys[first_covered];
 }
 
-std::int32_t Vbvh::build(std::vector<VisiblePolygon>& pieces, std::size_t lo, std::size_t hi,
-                         std::vector<std::int32_t>* made, Box& box, double& zmax) {
+std::int32_t Vbvh::build(std::vector<VisiblePolygon>& pieces, std::size_t lo, std::size_t hi, Box& box,
+                         double& zmax) {
   if (hi - lo == 1) {
     box = bounds(pieces[lo].ring);
     zmax = pieces[lo].zmax;
     cover(box, zmax);
-    const std::int32_t id = new_poly(std::move(pieces[lo]));
-    if (made) made->push_back(id);
-    return ~id;
+    return ~new_poly(std::move(pieces[lo]));
   }
   const std::size_t mid = (lo + hi) / 2;
   const std::int32_t id = new_node();
   Box bl, br;
   double zl, zr;
-  const std::int32_t l = build(pieces, lo, mid, made, bl, zl);
-  const std::int32_t r = build(pieces, mid, hi, made, br, zr);
+  const std::int32_t l = build(pieces, lo, mid, bl, zl);
+  const std::int32_t r = build(pieces, mid, hi, br, zr);
   attach(id, 0, l, bl, zl);
   attach(id, 1, r, br, zr);
   box = join(bl, br);
@@ -237,7 +235,7 @@ std::int32_t Vbvh::build(std::vector<VisiblePolygon>& pieces, std::size_t lo, st
   return id;
 }
 
-void Vbvh::replace(std::int32_t poly, std::vector<VisiblePolygon>& pieces, std::vector<std::int32_t>* made) {
+void Vbvh::replace(std::int32_t poly, std::vector<VisiblePolygon>& pieces) {
   bool all_covered = !pieces.empty();
   for (const VisiblePolygon& p : pieces) all_covered &= p.owner >= 0;
   if (polys_[poly].node == kBackground || (!all_covered && !background_in_tree_)) {
@@ -247,11 +245,7 @@ void Vbvh::replace(std::int32_t poly, std::vector<VisiblePolygon>& pieces, std::
     polys_[poly].node = -1;
     polys_[poly].ring.clear();
     free_polys_.push_back(poly);
-    for (VisiblePolygon& p : pieces) {
-      const std::int32_t id = new_poly(std::move(p));
-      if (made) made->push_back(id);
-      place(id);
-    }
+    for (VisiblePolygon& p : pieces) place(new_poly(std::move(p)));
     return;
   }
   std::int32_t parent, slot;
@@ -261,7 +255,7 @@ void Vbvh::replace(std::int32_t poly, std::vector<VisiblePolygon>& pieces, std::
   free_polys_.push_back(poly);
   Box box;
   double zmax;
-  const std::int32_t ref = build(pieces, 0, pieces.size(), made, box, zmax);
+  const std::int32_t ref = build(pieces, 0, pieces.size(), box, zmax);
   attach(parent, slot, ref, box, zmax);
   refit(parent);
 }

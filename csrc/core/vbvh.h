@@ -65,9 +65,9 @@ class Vbvh {
     return !background_in_tree_ && background_.meets_nothing(box, zmin);
   }
 
-  // Replace polygon `poly` by a balanced subtree of new polygons (paper Fig. 4). Appends
-  // to `made` the ids of the polygons made, in the order of `pieces`.
-  void replace(std::int32_t poly, std::vector<VisiblePolygon>& pieces, std::vector<std::int32_t>* made);
+  // Replace polygon `poly` by a balanced subtree of new polygons (paper Fig. 4); the
+  // pieces' rings are moved from.
+  void replace(std::int32_t poly, std::vector<VisiblePolygon>& pieces);
   // Remove a polygon; its sibling takes the parent's place.
   void remove(std::int32_t poly);
   // Give polygon `poly` new contents in the same place, and refit the boxes above it.
@@ -110,8 +110,7 @@ class Vbvh {
     std::int32_t id;      // polygon
   };
   std::int32_t build_balanced(std::vector<RebuildItem>& items, std::size_t lo, std::size_t hi, Box& box, double& zmax);
-  std::int32_t build(std::vector<VisiblePolygon>& pieces, std::size_t lo, std::size_t hi, std::vector<std::int32_t>* made,
-                     Box& box, double& zmax);
+  std::int32_t build(std::vector<VisiblePolygon>& pieces, std::size_t lo, std::size_t hi, Box& box, double& zmax);
   // Hang polygon `poly` (covered) in the tree: beside the covered leaf the last query met
   // (a neighbour), else beside the leaf found from the root by least box enlargement.
   void insert_leaf(std::int32_t poly);

@@ -534,12 +534,9 @@ void Vectorizer::insert(std::int64_t t64) {
       for (Ring& r : residuals) p.residuals.push_back(std::move(r));
       continue;
     }
-    for (Ring& r : residuals) {
-      const double zmax = ring_zmax(old, r);  // before the ring is moved from
-      pieces.push_back(VisiblePolygon{std::move(r), old, -1, zmax});
-    }
+    append_pieces(residuals, old, pieces);
     // Split (Algo. 1 lines 10-15): the host's leaf becomes a subtree of the pieces.
-    tree_.replace(leaf, pieces, nullptr);
+    tree_.replace(leaf, pieces);
   }
 
   // Merge (Algo. 1 lines 18-25): the triangle is wholly visible, so its pieces become one
@@ -562,9 +559,10 @@ void Vectorizer::insert(std::int64_t t64) {
     for (std::size_t k = 0; k < num_pending; ++k) {
       Pending& p = w_.pending[k];
       pieces.clear();
-      pieces.push_back(VisiblePolygon{p.overlap, t, -1, ring_zmax(t, p.overlap)});
-      for (Ring& r : p.residuals) pieces.push_back(VisiblePolygon{r, p.owner, -1, ring_zmax(p.owner, r)});
-      tree_.replace(p.leaf, pieces, nullptr);
+      const double zmax = ring_zmax(t, p.overlap);  // before the ring is moved from
+      pieces.push_back(VisiblePolygon{std::move(p.overlap), t, -1, zmax});
+      append_pieces(p.residuals, p.owner, pieces);
+      tree_.replace(p.leaf, pieces);
     }
     return;
   }
@@ -576,34 +574,34 @@ void Vectorizer::insert(std::int64_t t64) {
   // 400k triangles).
   VisiblePolygon whole_triangle{tri, t, -1, ring_zmax(t, tri)};
   bool placed = false;
-  for (const std::int32_t leaf : visible) {
-    if (!placed) {
-      tree_.set_leaf(leaf, whole_triangle);
-      placed = true;
-    } else {
+  auto take_or_remove = [&](std::int32_t leaf) {  // a leaf the triangle covers whole
+    if (placed) {
       tree_.remove(leaf);
-    }
-  }
-  for (std::size_t k = 0; k < num_pending; ++k) {
-    Pending& p = w_.pending[k];
-    if (!p.residuals.empty()) continue;
-    if (!placed) {
-      tree_.set_leaf(p.leaf, whole_triangle);
-      placed = true;
     } else {
-      tree_.remove(p.leaf);
+      tree_.set_leaf(leaf, std::move(whole_triangle));
+      placed = true;
     }
-  }
+  };
+  for (const std::int32_t leaf : visible) take_or_remove(leaf);
+  for (std::size_t k = 0; k < num_pending; ++k)
+    if (w_.pending[k].residuals.empty()) take_or_remove(w_.pending[k].leaf);
   for (std::size_t k = 0; k < num_pending; ++k) {
     Pending& p = w_.pending[k];
     if (p.residuals.empty()) continue;
     pieces.clear();
-    for (Ring& r : p.residuals) pieces.push_back(VisiblePolygon{r, p.owner, -1, ring_zmax(p.owner, r)});
+    append_pieces(p.residuals, p.owner, pieces);
     if (!placed) {
-      pieces.push_back(whole_triangle);
+      pieces.push_back(std::move(whole_triangle));
       placed = true;
     }
-    tree_.replace(p.leaf, pieces, nullptr);
+    tree_.replace(p.leaf, pieces);
+  }
+}
+
+void Vectorizer::append_pieces(std::vector<Ring>& rings, std::int32_t owner, std::vector<VisiblePolygon>& pieces) const {
+  for (Ring& r : rings) {
+    const double zmax = ring_zmax(owner, r);  // before the ring is moved from
+    pieces.push_back(VisiblePolygon{std::move(r), owner, -1, zmax});
   }
 }
 
@@ -845,11 +843,8 @@ void Vectorizer::subtract(std::int64_t t64) {
       continue;
     }
     pieces.clear();
-    for (Ring& r : residuals) {
-      const double zmax = ring_zmax(owner, r);
-      pieces.push_back(VisiblePolygon{std::move(r), owner, -1, zmax});
-    }
-    tree_.replace(leaf, pieces, nullptr);
+    append_pieces(residuals, owner, pieces);
+    tree_.replace(leaf, pieces);
   }
 }
 

@@ -97,6 +97,8 @@ class Vectorizer {
     std::vector<Ring> residuals;  // what is left of the host
   };
   Pending& next_pending();
+  // Appends `rings` (moved from) to `pieces` as polygons of `owner`.
+  void append_pieces(std::vector<Ring>& rings, std::int32_t owner, std::vector<VisiblePolygon>& pieces) const;
 
   // Per-insertion scratch, reused so the hot loop does not allocate (one engine per thread).
   struct Scratch {
