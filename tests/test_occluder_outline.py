@@ -133,6 +133,58 @@ def test_outline_from_points_on_the_occluders():
         assert torch.allclose(outline, full, rtol=0, atol=1e-11), (outline - full).abs().max()
 
 
+def test_outline_of_a_crumpled_sheet_and_a_fan():
+    # A sheet so rough that its projection folds over itself (faces wound both ways, so
+    # outlines run inside the union too), a fan whose faces turn both ways round its
+    # centre, a fin on a sheet edge and a face seen edge-on: cut edges of every kind, and
+    # regular occluders that cover big parts of the light next to ones that are cut out.
+    rng = np.random.default_rng(5)
+    light = quad(-1, 1, -1, 1, 3.0)
+    sheet = terrain(-1.2, 1.2, -1.2, 1.2, 1.6, 10, seed=5, amplitude=0.35)
+    centre = np.array([0.4, -0.3, 2.2])
+    ring = [centre + [0.5 * np.cos(a), 0.5 * np.sin(a), rng.uniform(-0.3, 0.3)] for a in np.linspace(0, 2 * np.pi, 9)[:-1]]
+    fan = torch.tensor(np.array([[centre, ring[i], ring[(i + 1) % 8]] if i % 3 else [centre, ring[(i + 1) % 8], ring[i]]
+                                 for i in range(8)]), dtype=F64)
+    fin = torch.tensor([[sheet[0, 0].tolist(), sheet[0, 1].tolist(), [-1.0, -1.0, 2.5]]], dtype=F64)
+    edge_on = torch.tensor([[[0.1, 0.1, 2.0], [0.3, 0.1, 2.0], [0.2, 0.1, 2.5]]], dtype=F64)
+    tris = torch.cat([light, sheet, fan, fin, edge_on])
+    emitter = torch.tensor([0, 0] + [-1] * (tris.shape[0] - 2))
+    pts = np.c_[rng.uniform(-1.8, 1.8, (150, 2)), np.zeros(150)]
+    bvh, nb = SceneBVH(tris), face_neighbors(tris)
+    full, _ = _light(tris, emitter, pts, UP, None, bvh=bvh)
+    outline, _ = _light(tris, emitter, pts, UP, None, bvh=bvh, neighbors=nb)
+    assert torch.allclose(outline, full, rtol=0, atol=1e-11), (outline - full).abs().max()
+    assert float(((full > 1e-4) & (full < full.max() - 1e-4)).sum()) >= 50  # mostly penumbrae
+
+
+def test_outline_under_the_benchmark_cow(tmp_path):
+    # The benchmark's own distribution: ground points around and under the 23k-face cow,
+    # where most occluders are regular and the cow's outline crosses the lights.
+    import sys
+    from pathlib import Path
+
+    import torchvec
+    from torchvec.direct import surface_table
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    from bench_direct import write_scene
+
+    xml, _ = write_scene(tmp_path, 64, 1)
+    table = surface_table(torchvec.load_mitsuba(str(xml)))
+    cow = table.triangles[table.object_index == 0].reshape(-1, 3)
+    lo, hi = cow.amin(0), cow.amax(0)
+    rng = np.random.default_rng(11)
+    pts = torch.tensor(np.c_[rng.uniform(float(lo[0]) - 0.8, float(hi[0]) + 0.8, 200), np.full(200, float(lo[1])),
+                             rng.uniform(float(lo[2]) - 0.8, float(hi[2]) + 0.8, 200)], dtype=F64)
+    own = torch.full((200,), int((table.object_index == 1).nonzero()[0]))  # a ground face (coplanar with all)
+    bvh = SceneBVH(table.triangles)
+    full, nrm = _light(table.triangles, table.emitter, pts, [0.0, 1.0, 0.0], own, bvh=bvh, closed=table.closed)
+    outline, _ = _light(table.triangles, table.emitter, pts, nrm, own, bvh=bvh, closed=table.closed,
+                        neighbors=table.neighbors)
+    assert torch.allclose(outline, full, rtol=0, atol=1e-11), (outline - full).abs().max()
+    assert float(((full > 1e-4) & (full < full.max() - 1e-4)).sum()) >= 20
+
+
 def test_outline_gradients_match_every_occluder():
     tris0, emitter, closed = _scene(3)
     rng = np.random.default_rng(4)

@@ -8,6 +8,7 @@
 #include <utility>
 
 #include "fixed_point.h"
+#include "occluder_outline.h"
 #include "provenance.h"
 #include "vectorizer.h"
 
@@ -545,120 +546,6 @@ struct Piece {
   bool whole() const { return a[0] == b[0] && a[1] == b[1] && a[2] == b[2]; }
 };
 
-// An occluder that lies inside the occluders' union (occluder_outline): its corners and
-// bounding box in fixed point times 3 (so that the centroid of three ring corners, times
-// 3, is an integer point too), and its winding there.
-struct InnerOccluder {
-  Point c[3];
-  i64 x0, y0, x1, y1;
-  int winding;
-  // Closed triangle: a point on its edge counts (see occluder_outline).
-  bool covers(const Point& q) const {
-    if (q.x < x0 || q.x > x1 || q.y < y0 || q.y > y1) return false;
-    for (int e = 0; e < 3; ++e)
-      if (winding * orient(c[e], c[(e + 1) % 3], q) < 0) return false;
-    return true;
-  }
-};
-
-// Winding (+1 / -1) of a projected triangle (x, y, depth rows) with its corners rounded as
-// the engine rounds them (`corners`), or 0: degenerate after rounding, or reaching past the
-// guard box (the engine clips it in double first, so its corners are not these).
-int fixed_winding(const double* xyz, Point* corners) {
-  for (int j = 0; j < 3; ++j) {
-    const double x = xyz[3 * j], y = xyz[3 * j + 1];
-    if (!(std::fabs(x) <= kGuard && std::fabs(y) <= kGuard)) return 0;
-    corners[j] = Point{to_fixed(x), to_fixed(y)};
-  }
-  return orient(corners[0], corners[1], corners[2]);
-}
-
-// Which occluders of a subtraction beam need cutting out: those along the outline of the
-// occluders' union. The rest go to `inner` (flag per piece) and `out`.
-//
-// Why it is exact: a point inside an edge whose two faces are occluders projected with
-// the same winding is covered on both sides (the two triangles lie on opposite sides of
-// their shared edge, and shared corners round to the same fixed-point corner: equal
-// positions give equal projections). A corner all of whose faces are such is covered all
-// round: consecutive faces of its fan turn the same way, and the fan closes, so it sweeps
-// a whole number (>= 1) of turns. So every point of the union's boundary lies on a face
-// with an edge that has no such partner: a boundary, non-manifold or inconsistently wound
-// edge (neighbor -1), or a partner that is not a whole occluder piece of this beam
-// (clipped by the near plane, missing the window, the light, behind it, seen edge-on,
-// outside the guard box) or is wound the other way (the outline seen from the point).
-// Those faces are cut out; then no piece of light left has the union's boundary inside it,
-// so it lies wholly inside the union, and then some inner occluder covers any point
-// inside it (a closed triangle: the point may lie on an inner edge), or wholly outside.
-// The engine rounds its cuts, so the classification of a piece a rounding unit wide is
-// only as good as the cut itself.
-void occluder_outline(const ShadowInputs& in, const std::vector<Piece>& pieces, const std::vector<double>& tri,
-                      const std::vector<signed char>& role, std::vector<char>& inner, std::vector<InnerOccluder>& out) {
-  thread_local std::vector<std::int32_t> slot;  // face -> its whole occluder piece in this beam, or -1
-  thread_local std::vector<signed char> winding;
-  thread_local std::vector<Point> corners;
-  if (std::int64_t(slot.size()) < in.num_faces) slot.assign(std::size_t(in.num_faces), -1);
-  const std::size_t n = pieces.size();
-  inner.assign(n, 0);
-  out.clear();
-  winding.assign(n, 0);
-  corners.resize(3 * n);
-  for (std::size_t i = 0; i < n; ++i) {
-    if (role[i] != kRoleOccluder || !pieces[i].whole()) continue;
-    winding[i] = static_cast<signed char>(fixed_winding(&tri[9 * i], &corners[3 * i]));
-    if (winding[i] != 0) slot[std::size_t(pieces[i].face)] = std::int32_t(i);
-  }
-  for (std::size_t i = 0; i < n; ++i) {
-    if (winding[i] == 0) continue;
-    const std::int64_t* nb = in.neighbors + 3 * pieces[i].face;
-    bool surrounded = true;
-    for (int j = 0; j < 3 && surrounded; ++j) {
-      const std::int32_t g = nb[j] < 0 ? -1 : slot[std::size_t(nb[j])];
-      surrounded = g >= 0 && winding[std::size_t(g)] == winding[i];
-    }
-    if (!surrounded) continue;
-    inner[i] = 1;
-    InnerOccluder t;
-    for (int j = 0; j < 3; ++j) t.c[j] = Point{3 * corners[3 * i + j].x, 3 * corners[3 * i + j].y};
-    t.x0 = std::min({t.c[0].x, t.c[1].x, t.c[2].x}), t.x1 = std::max({t.c[0].x, t.c[1].x, t.c[2].x});
-    t.y0 = std::min({t.c[0].y, t.c[1].y, t.c[2].y}), t.y1 = std::max({t.c[0].y, t.c[1].y, t.c[2].y});
-    t.winding = winding[i];
-    out.push_back(t);
-  }
-  for (std::size_t i = 0; i < n; ++i)
-    if (winding[i] != 0) slot[std::size_t(pieces[i].face)] = -1;
-}
-
-// Three times a point well inside a convex counter-clockwise ring of positive area: the
-// centroid of a large triangle of its corners (the first corner, the corner farthest from
-// it, the corner farthest from the line through those two). A rounded cut may leave a
-// corner of the ring a rounding unit past the occluder it follows, so the point must keep
-// away from the corners: a triangle of three neighbouring corners can be such a sliver.
-// False if the corners lie on one line.
-bool interior_point3(const Ring& r, Point& q) {
-  const std::size_t n = r.size();
-  if (n < 3) return false;
-  const Point& a = r[0].p;
-  std::size_t ib = 1;
-  i128 best = -1;
-  for (std::size_t j = 1; j < n; ++j) {
-    const i128 dx = r[j].p.x - a.x, dy = r[j].p.y - a.y;
-    const i128 d2 = dx * dx + dy * dy;
-    if (d2 > best) best = d2, ib = j;
-  }
-  const Point& b = r[ib].p;
-  std::size_t ic = 0;
-  best = 0;
-  for (std::size_t j = 1; j < n; ++j) {
-    const i128 h = cross(a, b, r[j].p);
-    const i128 ah = h < 0 ? -h : h;
-    if (ah > best) best = ah, ic = j;
-  }
-  if (best == 0) return false;
-  const Point& c = r[ic].p;
-  q = Point{a.x + b.x + c.x, a.y + b.y + c.y};
-  return true;
-}
-
 // What one beam hands to the concatenation (piece ids local to the beam).
 struct BeamResult {
   std::vector<double> directions;
@@ -687,7 +574,11 @@ void run_beam(const ShadowInputs& in, const ShadowBeams& beams, std::int64_t bi,
   const double* win = &beams.hull[2 * kMaxWindowHull * bi];
   const int k = int(beams.hull_size[bi]);
 
-  auto add_piece = [&](const Piece& pc, const double (*d)[3], std::int64_t label) {
+  // Whole faces whose projection misses the window (occluder_outline: harmless partners).
+  thread_local std::vector<std::int64_t> missed;
+  missed.clear();
+  // False when the piece misses the window.
+  auto add_piece = [&](const Piece& pc, const double (*d)[3], std::int64_t label) -> bool {
     double xyz[3][3];
     for (int j = 0; j < 3; ++j) {
       const double z = dot3(a, d[j]);
@@ -699,12 +590,12 @@ void run_beam(const ShadowInputs& in, const ShadowBeams& beams, std::int64_t bi,
     const double e2x = xyz[2][0] - xyz[0][0], e2y = xyz[2][1] - xyz[0][1];
     const double area2 = std::fabs(e1x * e2y - e1y * e2x);
     const double size2 = std::max(e1x * e1x + e1y * e1y, e2x * e2x + e2y * e2y);
-    if (!(area2 > kDegenerateRelArea * size2)) return;
+    if (!(area2 > kDegenerateRelArea * size2)) return true;
     // Misses the light's outline: the engine would drop it. The window lies in [-1, 1]^2,
     // so a triangle beside that square misses it (the common case, and a cheap test).
     const double x0 = std::min({xyz[0][0], xyz[1][0], xyz[2][0]}), x1 = std::max({xyz[0][0], xyz[1][0], xyz[2][0]});
     const double y0 = std::min({xyz[0][1], xyz[1][1], xyz[2][1]}), y1 = std::max({xyz[0][1], xyz[1][1], xyz[2][1]});
-    if (x1 < -1.0 || x0 > 1.0 || y1 < -1.0 || y0 > 1.0 || separated(xyz, win, k)) return;
+    if (x1 < -1.0 || x0 > 1.0 || y1 < -1.0 || y0 > 1.0 || separated(xyz, win, k)) return false;
     // Element by element: a range insert of 3 doubles is a call into libc's memmove.
     const std::size_t at = tri.size();
     tri.resize(at + 9);
@@ -717,6 +608,7 @@ void run_beam(const ShadowInputs& in, const ShadowBeams& beams, std::int64_t bi,
     }
     labels.push_back(label);
     pieces.push_back(pc);
+    return true;
   };
 
   // Closed meshes wholly between the point and the light's plane, and the point outside
@@ -769,7 +661,7 @@ void run_beam(const ShadowInputs& in, const ShadowBeams& beams, std::int64_t bi,
       for (int c = 0; c < 3; ++c) out[c] = d[i][c] + t * (d[k][c] - d[i][c]);
     };
     if (inside == 3) {
-      add_piece(Piece{f, {0, 1, 2}, {0, 1, 2}}, d, label);
+      if (!add_piece(Piece{f, {0, 1, 2}, {0, 1, 2}}, d, label)) missed.push_back(f);
     } else if (inside == 1) {
       // Rotate so the inside vertex is A; (A, AB, AC) keeps the winding.
       const int A = z[0] >= near ? 0 : (z[1] >= near ? 1 : 2), B = (A + 1) % 3, C = (A + 2) % 3;
@@ -794,24 +686,39 @@ void run_beam(const ShadowInputs& in, const ShadowBeams& beams, std::int64_t bi,
   if (n == 0) return;
   thread_local std::vector<signed char> role;
   const bool subtracting = subtract && planar_light_roles(labels, rel, role);
-  thread_local std::vector<InnerOccluder> inner_occluders;
-  inner_occluders.clear();
-  if (subtracting && in.neighbors) {
-    // Only the light and the occluders along the union's outline go into the engine: the
-    // inner ones are only point-tested against what is left of the light (below).
-    thread_local std::vector<char> inner;
-    occluder_outline(in, pieces, tri, role, inner, inner_occluders);
+  // With `neighbors`, the regular occluders are not cut out but cut along their cut edges
+  // only, and what is left of the light is point-tested against them (occluder_outline.h).
+  thread_local OccluderOutline outline;
+  thread_local std::vector<unsigned char> cuts;  // per piece: cut edges of a regular occluder, else 0
+  const bool outlined = subtracting && in.neighbors;
+  cuts.clear();
+  if (outlined) {
+    thread_local std::vector<char> whole_occluder;
+    thread_local std::vector<std::int64_t> face;
+    whole_occluder.resize(std::size_t(n));
+    face.resize(std::size_t(n));
+    for (std::int64_t i = 0; i < n; ++i) {
+      whole_occluder[i] = role[i] == kRoleOccluder && pieces[i].whole();
+      face[i] = pieces[i].face;
+    }
+    occluder_outline(OutlineInput{in.num_faces, in.neighbors, face.data(), whole_occluder.data(), tri.data(),
+                                  std::size_t(n), &missed},
+                     outline);
+    // Regular occluders with no cut edge lie inside the union: they stay out of the engine.
+    cuts.resize(std::size_t(n));
     std::int64_t kept = 0;
     for (std::int64_t i = 0; i < n; ++i) {
-      if (inner[std::size_t(i)]) continue;
+      if (outline.regular[i] && outline.cut_edges[i] == 0) continue;
       if (kept != i) {
         std::copy(&tri[9 * i], &tri[9 * i] + 9, &tri[9 * kept]);
         labels[kept] = labels[i], pieces[kept] = pieces[i], role[kept] = role[i];
       }
+      cuts[kept] = outline.cut_edges[i];
       ++kept;
     }
     n = kept;
     tri.resize(std::size_t(9 * n)), labels.resize(std::size_t(n)), pieces.resize(std::size_t(n));
+    cuts.resize(std::size_t(n));
   }
   if (!subtracting) {
     // Depths decide, so every occluder gets its own label: a shared one would let the
@@ -842,9 +749,22 @@ void run_beam(const ShadowInputs& in, const ShadowBeams& beams, std::int64_t bi,
     for (std::int64_t i = 0; i < n; ++i)
       if (role[i] == kRoleLight) engine.insert(i);
     engine.drop_uncovered();
+    // Cut out the occluders that are not regular first: they may empty the light.
     for (const std::int64_t i : order) {
       if (engine.empty()) break;  // wholly occluded
-      if (role[i] == kRoleOccluder) engine.subtract(i);
+      if (role[i] == kRoleOccluder && (!outlined || cuts[i] == 0)) engine.subtract(i);
+    }
+    if (outlined) {
+      for (const std::int64_t i : order) {
+        if (engine.empty()) break;
+        for (int e = 0; e < 3; ++e) {
+          if (!(cuts[i] >> e & 1u)) continue;
+          if (!engine.cut_along(i, e)) {  // not reached: a regular occluder lies within the guard box
+            engine.subtract(i);
+            break;
+          }
+        }
+      }
     }
   } else {
     // Once everything visible is nearer than the next triangle's nearest point, the rest
@@ -877,15 +797,35 @@ void run_beam(const ShadowInputs& in, const ShadowBeams& beams, std::int64_t bi,
     if (lr.type == kPenetration) row[1] = piece_id(lr.a), row[2] = piece_id(lr.b);
     if (lr.type == kWindowEdge) row[2] = -1;
   };
+  thread_local CoverGrid cover_grid;
+  const bool point_test = outlined && !outline.cover.empty();
+  // A few pieces of light left read the cover triangles' boxes in turn; more get a grid.
+  constexpr std::int64_t kGridFromPieces = 6;
+  bool grid = false;
+  if (point_test) {
+    std::int64_t left = 0;
+    for (const VisiblePolygon& poly : engine.tree().polygons()) left += poly.node >= 0 && poly.owner >= 0;
+    grid = left >= kGridFromPieces;
+  }
+  auto covered = [&](const Point& q) {
+    if (grid) return cover_grid.covers(q);
+    for (const CoverTriangle& t : outline.cover)
+      if (t.covers(q)) return true;
+    return false;
+  };
+  if (grid) {
+    i64 x0 = std::numeric_limits<i64>::max(), y0 = x0, x1 = std::numeric_limits<i64>::min(), y1 = x1;
+    for (int w = 0; w < k; ++w) {
+      const i64 x = 3 * to_fixed(win[2 * w]), y = 3 * to_fixed(win[2 * w + 1]);
+      x0 = std::min(x0, x), x1 = std::max(x1, x), y0 = std::min(y0, y), y1 = std::max(y1, y);
+    }
+    cover_grid.build(outline.cover, x0, y0, x1, y1);
+  }
   for (const VisiblePolygon& poly : engine.tree().polygons()) {
     if (poly.node < 0 || poly.owner < 0 || labels[poly.owner] == 0 || labels[poly.owner] > in.num_faces) continue;
-    if (!inner_occluders.empty()) {  // inside the occluders' union, or wholly outside it
+    if (point_test) {  // inside the occluders' union, or wholly outside it
       Point q;
-      if (!interior_point3(poly.ring, q)) continue;
-      bool covered = false;
-      for (const InnerOccluder& t : inner_occluders)
-        if ((covered = t.covers(q))) break;
-      if (covered) continue;
+      if (!interior_point3(poly.ring, q) || covered(q)) continue;
     }
     for (const Vertex& vx : poly.ring) {
       const double X = cx + to_double(vx.p.x) * hx, Y = cy + to_double(vx.p.y) * hy;

@@ -31,12 +31,13 @@
 //        faces go into the engine, the uncovered window is dropped, and each occluder's
 //        outline is cut out (Vectorizer::subtract), with no depth tests, until nothing is
 //        left. Any order gives the same result.
-//        With `neighbors`, only the occluders along the outline of the occluders' union
-//        are cut out (occluder_outline in shadow_beams.cpp: a face whose three neighbours
-//        are occluders projected with its own winding lies inside the union, away from
-//        its boundary), and each piece of light left is dropped when one of the other
-//        occluders covers a point inside it: its interior meets no outline, so it lies
-//        wholly inside the union or wholly outside.
+//        With `neighbors` (occluder_outline.h), the light is only cut along the edges
+//        that can bound the occluders' union (an edge whose two faces are occluders
+//        projected with the same winding lies inside it), and each piece of light left
+//        is dropped when an occluder covers a point inside it: its interior meets no
+//        outline, so it lies wholly inside the union or wholly outside. Occluders that
+//        are not whole faces (clipped by the near plane) or not wound after rounding
+//        are cut out as above.
 //      - depths (otherwise): every piece is vectorized, nearest first (the result does not
 //        depend on the order; the speed does: 3.7x under the spot cow), each occluder
 //        with a label of its own, stopped once all that is visible is nearer than the rest.

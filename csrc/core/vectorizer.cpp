@@ -848,4 +848,55 @@ void Vectorizer::subtract(std::int64_t t64) {
   }
 }
 
+bool Vectorizer::cut_along(std::int64_t t64, int e) {
+  const double* v = tri_ + 9 * t64;
+  const double* p = v + 3 * e;
+  const double* q = v + 3 * ((e + 1) % 3);
+  if (!(std::fabs(p[0]) <= kGuard && std::fabs(p[1]) <= kGuard && std::fabs(q[0]) <= kGuard &&
+        std::fabs(q[1]) <= kGuard))
+    return false;
+  if (empty()) return true;
+  const Point a{to_fixed(p[0]), to_fixed(p[1])}, b{to_fixed(q[0]), to_fixed(q[1])};
+  if (a == b) return true;
+  const std::int32_t line = std::int32_t(3 * t64 + e);
+  Ring &left = w_.left, &right = w_.right;
+  std::vector<int>& s = w_.s;
+  std::vector<i128>& c = w_.c;
+  std::vector<std::int32_t>& leaves = w_.leaves;
+  std::vector<VisiblePolygon>& pieces = w_.pieces;
+  std::vector<Ring>& residuals = w_.residuals;
+
+  maybe_rebuild();
+  // A segment along an axis has a box of zero width: the tree's strict overlap test
+  // still finds every polygon whose interior it crosses (those reach past it on both sides).
+  tree_.query(Box{std::min(a.x, b.x), std::min(a.y, b.y), std::max(a.x, b.x), std::max(a.y, b.y)}, -kInf, leaves);
+  for (const std::int32_t leaf : leaves) {
+    const VisiblePolygon& host = tree_.poly(leaf);
+    if (classify_against(host.ring, a, b, line, s, c) != 0) continue;
+    // The line crosses the host: the segment does unless both its ends lie on the outer
+    // side of one host edge (closed: touching is not crossing). With the line's own test
+    // above, these are the separating axes of a convex polygon and a segment.
+    const std::size_t nh = host.ring.size();
+    bool apart = false;
+    for (std::size_t i = 0; i < nh && !apart; ++i) {
+      const Point& h0 = host.ring[i].p;
+      const Point& h1 = host.ring[i + 1 == nh ? 0 : i + 1].p;
+      apart = cross(h0, h1, a) <= 0 && cross(h0, h1, b) <= 0;
+    }
+    if (apart) continue;
+    const std::int32_t owner = host.owner;
+    split_exact(host.ring, s, c, line, left, right, [&](std::int32_t edge, Point& x) { return snap(add_crossing(edge, line), x); });
+    residuals.clear();
+    if (make_convex(left)) residuals.push_back(std::move(left));
+    if (make_convex(right)) residuals.push_back(std::move(right));
+    pieces.clear();
+    append_pieces(residuals, owner, pieces);
+    if (pieces.empty())
+      tree_.remove(leaf);
+    else
+      tree_.replace(leaf, pieces);
+  }
+  return true;
+}
+
 }  // namespace tv

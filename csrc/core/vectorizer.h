@@ -62,6 +62,14 @@ class Vectorizer {
   // fully occluded light ends with an empty one. Any order gives the same result.
   void drop_uncovered();
   void subtract(std::int64_t triangle);
+  // Cutting without removing (shadow beams whose occluders have a face-neighbour table):
+  // splits every polygon left whose interior the segment of triangle t's edge e crosses
+  // (between its rounded corners, e: corner e -> e + 1) along that edge's line, and
+  // removes nothing. Once the outline of the occluders' union is cut in, every piece lies
+  // wholly inside it or wholly outside, and the caller tells which by a point test. Both
+  // corners must lie within the guard box (a corner outside is clipped, not rounded, by
+  // subtract): returns false, cutting nothing, when they do not.
+  bool cut_along(std::int64_t triangle, int edge);
   bool empty() const { return tree_.leaf_count() == 0; }
 
  private:
