@@ -239,3 +239,40 @@ def test_no_provenance_mismatch_on_the_benchmark_cow(tmp_path):
         lp = visible_light_polygons(table.triangles, table.emitter, point, normal, torch.tensor([14315]),
                                     closed=table.closed, neighbors=table.neighbors)
     assert len(lp) > 0
+
+
+@pytest.mark.parametrize("outline", [False, True])
+def test_gradient_under_a_subdivided_occluder_matches_the_plain_one(outline):
+    # A plate split three times by midpoint subdivision casts the same shadow as the plate
+    # of two triangles: its boundary runs along 8 collinear edges per side, whose lines
+    # cross at grazing angles where rounding puts them apart. Those vertices used to keep
+    # the engine's direction without gradient (or a rebuilt one whose derivative grows as
+    # 1 / angle): the shadow's gradient was 78% off. Translating the plate must give the
+    # same gradient both ways (the plain plate's is checked against finite differences).
+    corners = [[-0.6, -0.5, 1.5], [0.4, -0.45, 1.5], [0.45, 0.55, 1.5], [-0.55, 0.5, 1.5]]
+    mesh = trimesh.Trimesh(corners, [[0, 2, 1], [0, 3, 2]], process=False)
+    plain = torch.tensor(mesh.vertices[mesh.faces], dtype=F64)
+    for _ in range(3):
+        mesh = mesh.subdivide()
+    split = torch.tensor(mesh.vertices[mesh.faces], dtype=F64)
+    light = quad(-1, 1, -1, 1, 3.0)
+    rng = np.random.default_rng(0)
+    pts = np.c_[rng.uniform(-1.5, 1.5, (300, 2)), np.zeros(300)]
+    weights = torch.rand(300, dtype=F64, generator=torch.Generator().manual_seed(1))
+    direction = torch.tensor([1.0, 0.3, 0.0], dtype=F64)
+
+    def weighted(plate, s):
+        tris = torch.cat([light, plate + s * direction])
+        emitter = torch.tensor([0, 0] + [-1] * plate.shape[0])
+        kw = dict(neighbors=face_neighbors(tris.detach())) if outline else {}
+        e, _ = _light(tris, emitter, pts, UP, None, **kw)
+        return (e * weights).sum()
+
+    grads = []
+    for plate in (plain, split):
+        s = torch.zeros((), dtype=F64, requires_grad=True)
+        grads.append(torch.autograd.grad(weighted(plate, s), s)[0])
+    h = torch.tensor(1e-6, dtype=F64)
+    fd = (weighted(plain, h) - weighted(plain, -h)) / (2 * h)
+    torch.testing.assert_close(grads[0], fd, rtol=1e-7, atol=0)
+    torch.testing.assert_close(grads[1], grads[0], rtol=1e-8, atol=0)

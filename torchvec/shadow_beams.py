@@ -60,9 +60,10 @@ Provenance encoding (the one place it is documented; ``csrc/core/shadow_beams.h`
 
     The rebuilt directions are checked against the engine's own (its fixed-point vertex,
     mapped back through the frame): rows that disagree beyond rounding use the engine's
-    direction as a constant (no gradient through that vertex) and, unless they still lie on
-    the planes their provenance names (an ill-conditioned but correct crossing), a
-    ``ProvenanceMismatchWarning`` says how many.
+    direction. Where they still lie on the planes their provenance names (a crossing of
+    two nearly parallel planes: correct, but ill-conditioned along them), it moves with
+    the planes across them (``_across_planes``); otherwise it is a constant (no gradient
+    through that vertex) and a ``ProvenanceMismatchWarning`` says how many.
 
 Convention:
     World space throughout. Directions are counter-clockwise as seen from the point (so
@@ -104,6 +105,10 @@ _UNIT_TOLERANCE = 1e-6
 # window, but crossings of nearly parallel lines are rounded far worse (up to ~7e-6 seen
 # under the spot cow); a vertex rebuilt from wrong provenance is off by O(1).
 _REBUILD_TOLERANCE = 1e-5
+# Crossings of planes closer than this (sine of their angle) are rebuilt for their place
+# across the planes only (_across_planes): rounding to 2^-30 of the window moves them along
+# the planes by ~1e-4 of it.
+_GRAZING_SINE = 1e-5
 
 
 class ProvenanceMismatchWarning(RuntimeWarning):
@@ -335,24 +340,89 @@ def _directions(tri, pts, t) -> torch.Tensor:
     tol = _REBUILD_TOLERANCE * half.clamp_min(1e-3)
     err = (rebuilt.detach() - engine).abs().amax(1)
     suspect = ~(err <= tol)  # NaN is suspect too
-    if not bool(suspect.any()):
-        return rebuilt
-    # Correct but ill-conditioned crossings still lie on both named planes: no warning.
-    rows = suspect.nonzero().squeeze(1)
+    grad = tri.requires_grad or pts.requires_grad
+    slide = _grazing_crossings(prov, vbeam, piece_dirs, win_dirs, tri, pts, t) if grad else torch.zeros_like(suspect)
+    out = rebuilt
+    if bool(suspect.any()):
+        # Correct but ill-conditioned crossings still lie on both named planes: no warning.
+        rows = suspect.nonzero().squeeze(1)
+        with torch.no_grad():
+            pr, vb = prov[rows], vbeam[rows]
+            on_planes = pr[:, 0] == CROSSING
+            for col in (1, 4):
+                m = _unit(_plane_normals(pr[:, col], pr[:, col + 1], pr[:, col + 2], vb, piece_dirs, win_dirs, tri, pts, t))
+                on_planes &= (m * engine[rows]).sum(-1).abs() <= tol[rows]
+        if not bool(on_planes.all()):
+            warnings.warn(
+                f"{int((~on_planes).sum())} of {prov.shape[0]} light-polygon vertices do not lie on the planes their "
+                "provenance names; using the engine's directions there, without gradient",
+                ProvenanceMismatchWarning, stacklevel=3)
+        # Rebuild without the suspect rows (their non-finite values must not reach backward).
+        good = _unit(_rebuild(prov, vbeam, piece_dirs, win_dirs, tri, pts, t, keep=~suspect) + suspect.unsqueeze(1))
+        out = torch.where(suspect.unsqueeze(1), engine, good)
+        slide[rows[on_planes]] = True
+    if grad and bool(slide.any()):
+        rows = slide.nonzero().squeeze(1)
+        out = out.index_put((rows,), _across_planes(out[rows].detach(), prov[rows], vbeam[rows], piece_dirs, win_dirs,
+                                                     tri, pts, t))
+    return out
+
+
+def _grazing_crossings(prov, vbeam, piece_dirs, win_dirs, tri, pts, t) -> torch.Tensor:
+    """bool ``[V]``: crossings whose two planes meet at a grazing angle.
+
+    Those are crossings of planes less than ``_GRAZING_SINE`` apart, and crossings of two
+    triangle edges that share a corner (not at it): two such edges meet only there, so the
+    vertex exists only because rounding made collinear edges (the halves of a split mesh
+    edge, along a silhouette) cross somewhere else along them. Either way its place along
+    the planes is noise.
+    """
+    out = prov[:, 0] == CROSSING
+    rows = out.nonzero().squeeze(1)
+    if rows.numel() == 0:
+        return out
     with torch.no_grad():
         pr, vb = prov[rows], vbeam[rows]
-        on_planes = pr[:, 0] == CROSSING
-        for col in (1, 4):
-            m = _unit(_plane_normals(pr[:, col], pr[:, col + 1], pr[:, col + 2], vb, piece_dirs, win_dirs, tri, pts, t))
-            on_planes &= (m * engine[rows]).sum(-1).abs() <= tol[rows]
-    if not bool(on_planes.all()):
-        warnings.warn(
-            f"{int((~on_planes).sum())} of {prov.shape[0]} light-polygon vertices do not lie on the planes their "
-            "provenance names; using the engine's directions there, without gradient",
-            ProvenanceMismatchWarning, stacklevel=3)
-    # Rebuild without the suspect rows (their non-finite values must not reach backward).
-    good = _unit(_rebuild(prov, vbeam, piece_dirs, win_dirs, tri, pts, t, keep=~suspect) + suspect.unsqueeze(1))
-    return torch.where(suspect.unsqueeze(1), engine, good)
+        ma = _unit(_plane_normals(pr[:, 1], pr[:, 2], pr[:, 3], vb, piece_dirs, win_dirs, tri, pts, t))
+        mb = _unit(_plane_normals(pr[:, 4], pr[:, 5], pr[:, 6], vb, piece_dirs, win_dirs, tri, pts, t))
+        grazing = torch.linalg.vector_norm(torch.linalg.cross(ma, mb, dim=-1), dim=-1) < _GRAZING_SINE
+    out[rows] = grazing
+    te = (pr[:, 1] == TRIANGLE_EDGE) & (pr[:, 4] == TRIANGLE_EDGE) & ~grazing
+    rows = rows[te]
+    if rows.numel() == 0:
+        return out
+    corners = tri.detach()
+
+    def ends(q, e):  # [R, 2, 3]: the edge's end corners (NaN for near-plane crossings, which match nothing)
+        pieces = t["pieces"][q]
+        at = []
+        for j in (e, (e + 1) % 3):
+            a = pieces.gather(1, (1 + 2 * j).unsqueeze(1)).squeeze(1)
+            b = pieces.gather(1, (2 + 2 * j).unsqueeze(1)).squeeze(1)
+            at.append(torch.where((a == b).unsqueeze(1), corners[pieces[:, 0], a], math.nan))
+        return torch.stack(at, 1)
+
+    ea, eb = ends(prov[rows, 2], prov[rows, 3]), ends(prov[rows, 5], prov[rows, 6])
+    shared = (ea[:, :, None, :] == eb[:, None, :, :]).all(-1).flatten(1).any(1)
+    out[rows] = shared
+    return out
+
+
+def _across_planes(value, rows, vbeam, piece_dirs, win_dirs, tri, pts, t) -> torch.Tensor:
+    """``value`` (directions of crossings of two nearly parallel planes), with a gradient.
+
+    Where two planes meet at a grazing angle, their crossing recomputed from them is noise
+    along them (its derivative there grows as 1 / angle), but the vertex still lies on
+    both. The value stays as given; the gradient is that of the value projected onto the
+    mean of the two planes, so the boundary moves across when they do. Between collinear
+    edges the place along them moves no area to first order.
+    """
+    ma = _unit(_plane_normals(rows[:, 1], rows[:, 2], rows[:, 3], vbeam, piece_dirs, win_dirs, tri, pts, t))
+    mb = _unit(_plane_normals(rows[:, 4], rows[:, 5], rows[:, 6], vbeam, piece_dirs, win_dirs, tri, pts, t))
+    mb = mb * torch.where((ma * mb).detach().sum(-1, keepdim=True) < 0, -1.0, 1.0)
+    m = _unit(ma + mb)
+    projected = value - (value * m).sum(-1, keepdim=True) * m
+    return value + projected - projected.detach()
 
 
 def _clip_to_horizon(dirs, offsets, side):

@@ -100,6 +100,22 @@ std::int32_t Vectorizer::add_crossing(std::int32_t line_a, std::int32_t line_b) 
     const std::int32_t corner = (ea + 1) % 3 == eb ? eb : ea;  // edge e ends where edge e+1 starts
     return std::int32_t(3 * t + corner);
   }
+  // Edges of two triangles with a corner in common (a mesh vertex: equal positions) cross
+  // there too. Along a silhouette of a subdivided mesh the two halves of a split edge are
+  // collinear up to rounding, and their crossing, recomputed from the two lines, would
+  // be noise. Corners past the guard box are not on the engine's cut lines (see
+  // edge_cuts): no such claim there.
+  if (line_a < 3 * n_ && line_b < 3 * n_ && line_a != line_b) {
+    const std::int32_t ta = line_a / 3, ea = line_a % 3, tb = line_b / 3, eb = line_b % 3;
+    for (const std::int32_t i : {ea, (ea + 1) % 3}) {
+      const double* u = tri_ + 9 * std::int64_t(ta) + 3 * i;
+      if (!(std::fabs(u[0]) <= kGuard && std::fabs(u[1]) <= kGuard)) continue;
+      for (const std::int32_t j : {eb, (eb + 1) % 3}) {
+        const double* w = tri_ + 9 * std::int64_t(tb) + 3 * j;
+        if (u[0] == w[0] && u[1] == w[1]) return std::int32_t(3 * ta + i);
+      }
+    }
+  }
   const std::int64_t wa = line_a - 3 * n_, wb = line_b - 3 * n_;
   if (wa >= 0 && wa < k_ && wb >= 0 && wb < k_ && wa != wb) {
     const std::int64_t corner = (wa + 1) % k_ == wb ? wb : wa;
@@ -874,14 +890,28 @@ bool Vectorizer::cut_along(std::int64_t t64, int e) {
     const VisiblePolygon& host = tree_.poly(leaf);
     if (classify_against(host.ring, a, b, line, s, c) != 0) continue;
     // The line crosses the host: the segment does unless both its ends lie on the outer
-    // side of one host edge (closed: touching is not crossing). With the line's own test
-    // above, these are the separating axes of a convex polygon and a segment.
+    // side of one host edge (touching is not crossing). With the line's own test above,
+    // these are the separating axes of a convex polygon and a segment. A segment that
+    // enters by at most kGrazeUnits counts as apart too: it runs along that host edge,
+    // which an earlier cut along a nearly collinear edge made (a mesh edge split at its
+    // midpoint, seen along a silhouette). Cutting there would cross that edge's line at
+    // a grazing angle far along it: a vertex that no provenance rebuilds well (8% of the
+    // light's vertices under the subdivided cow were such before this test, 5% after; see
+    // _directions in torchvec/shadow_beams.py). Not cutting leaves the host a sliver
+    // kGrazeUnits wide along the segment on the wrong side.
+    constexpr double kGrazeUnits = 4.0;
     const std::size_t nh = host.ring.size();
     bool apart = false;
     for (std::size_t i = 0; i < nh && !apart; ++i) {
       const Point& h0 = host.ring[i].p;
       const Point& h1 = host.ring[i + 1 == nh ? 0 : i + 1].p;
-      apart = cross(h0, h1, a) <= 0 && cross(h0, h1, b) <= 0;
+      const i128 ca = cross(h0, h1, a), cb = cross(h0, h1, b);
+      if (ca <= 0 && cb <= 0) {
+        apart = true;
+      } else {
+        const double reach = kGrazeUnits * std::hypot(double(h1.x - h0.x), double(h1.y - h0.y));
+        apart = double(ca) <= reach && double(cb) <= reach;
+      }
     }
     if (apart) continue;
     const std::int32_t owner = host.owner;
