@@ -494,11 +494,12 @@ def visible_light_polygons(triangles, emitter, points, normals, own_face, bvh=No
             light, its faces seen from the front are left out: the same shadow from half the
             occluders. None treats every face as open.
         neighbors: optional int64 ``[F, 3]`` from :func:`torchvec.mesh_adjacency.face_neighbors`:
-            the face across each edge. With it, subtraction cuts out only the occluders
-            along the outline of the occluders' union (a face whose three neighbours are
+            the face across each edge. With it, subtraction cuts the light only along
+            the edges that can bound the occluders' union (an edge whose two faces are
             occluders seen from the same side lies inside it) and drops each piece of
-            light left that another occluder covers: the same visible light, from cuts
-            along the outline alone. None cuts out every occluder.
+            light left that an occluder covers: the same visible light, from cuts along
+            the outline alone (``csrc/core/occluder_outline.h``). None cuts out every
+            occluder.
         subtract: where a beam's light is planar and every occluder lies wholly in front
             of its plane (the usual case), cut the occluders' outlines out of the light
             with no depth tests (faster, and an occluded light ends the beam early);
