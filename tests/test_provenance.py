@@ -10,9 +10,11 @@ compare the gradient with finite differences of the engine itself.
 import numpy as np
 import pytest
 import torch
+import trimesh
 
 import torchvec
 from torchvec import provenance as P
+from torchvec.rebuild import rebuild_vertices
 from vectorize_checks import assert_structure
 from scenes import custom_window, past_window, penetrating, screen_parallel, slanted_free, slanted_slabs, snap
 
@@ -244,3 +246,69 @@ def test_polygon_areas_values():
     v = torch.tensor([[0, 0], [1, 0], [1, 1], [0, 1], [0, 0], [0, 2], [2, 0]], dtype=torch.float64)
     torch.testing.assert_close(torchvec.polygon_areas(v, torch.tensor([0, 4, 7])), torch.tensor([1.0, -2.0], dtype=torch.float64))
     assert torchvec.polygon_areas(v[:0], torch.tensor([0])).shape == (0,)
+
+
+def _sheared_grid(n, tilt):
+    """An n x n grid of quads at depth 0.5, sheared: its rows and columns are lines of
+    collinear edges whose corners are not exactly collinear in double."""
+    xs = np.linspace(-0.8, 0.8, n + 1)
+
+    def p(i, j):
+        return [xs[i] + tilt * xs[j], xs[j] * (1 - tilt) + 0.3 * tilt * xs[i], 0.5]
+
+    faces = []
+    for i in range(n):
+        for j in range(n):
+            faces += [[p(i, j), p(i + 1, j), p(i + 1, j + 1)], [p(i, j), p(i + 1, j + 1), p(i, j + 1)]]
+    return np.array(faces)
+
+
+@pytest.mark.parametrize("n, tilt", [(4, 0.013), (10, 0.013), (16, 0.013), (10, 0.1), (16, 0.1)])
+def test_rebuild_along_rows_of_collinear_edges(n, tilt):
+    # Regression: cutting along one edge of a grid row crossed another edge of the same
+    # row at a grazing angle, far from any corner; the two lines are (nearly) parallel, so
+    # the vertex rebuilt from them was NaN or off by up to 1e-2.
+    rng = np.random.default_rng(n)
+    occluders = rng.uniform(-0.9, 0.9, (5, 3, 3))
+    occluders[..., 2] = 0.2
+    tri = torch.tensor(np.concatenate([occluders, _sheared_grid(n, tilt)]), dtype=torch.float64)
+    vis = torchvec.vectorize(tri)
+    window = torch.tensor([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]], dtype=torch.float64)
+    for v in (rebuild_vertices(vis.provenance, tri, window), vis.recompute_vertices(tri)):
+        assert torch.isfinite(v).all()
+        # Not snapped to the grid (unlike TOL's scenes): input rounding shows, ill-conditioned by the crossing angle.
+        assert float((v - vis.vertices).abs().max()) < 1e-6
+
+
+def test_gradient_under_a_subdivided_plate_matches_the_plain_one():
+    # A plate split 3 times by midpoint subdivision covers what the plate of 2 triangles
+    # covers; its boundary runs along 8 collinear edges per side. The uncovered area's
+    # gradient with respect to moving the plate was NaN before cuts along collinear edges
+    # were kept from crossing each other.
+    corners = [[-0.6, -0.5, 0.5], [0.4, -0.45, 0.5], [0.45, 0.55, 0.5], [-0.55, 0.5, 0.5]]
+    mesh = trimesh.Trimesh(corners, [[0, 1, 2], [0, 2, 3]], process=False)
+    plain = torch.tensor(mesh.vertices[mesh.faces], dtype=torch.float64)
+    for _ in range(3):
+        mesh = mesh.subdivide()
+    split = torch.tensor(mesh.vertices[mesh.faces], dtype=torch.float64)
+    rng = np.random.default_rng(3)
+    occluders = torch.tensor(rng.uniform(-0.9, 0.9, (6, 3, 3)), dtype=torch.float64)
+    occluders[..., 2] = 0.2
+    direction = torch.tensor([1.0, 0.3, 0.0], dtype=torch.float64)
+    window = torch.tensor([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]], dtype=torch.float64)
+
+    def uncovered(plate, s, fused):
+        tri = torch.cat([occluders, plate + s * direction])
+        vis = torchvec.vectorize(tri.detach())
+        v = rebuild_vertices(vis.provenance, tri, window) if fused else vis.recompute_vertices(tri)
+        return (torchvec.polygon_areas(v, vis.offsets) * (vis.labels < 0)).sum()
+
+    for fused in (True, False):
+        grads = []
+        for plate in (plain, split):
+            s = torch.zeros((), dtype=torch.float64, requires_grad=True)
+            grads.append(torch.autograd.grad(uncovered(plate, s, fused), s)[0])
+        h = torch.tensor(1e-6, dtype=torch.float64)
+        fd = (uncovered(plain, h, fused) - uncovered(plain, -h, fused)) / (2 * h)
+        torch.testing.assert_close(grads[0], fd, rtol=1e-7, atol=0)
+        torch.testing.assert_close(grads[1], grads[0], rtol=1e-9, atol=0)

@@ -92,6 +92,14 @@ std::int32_t Vectorizer::add_crossing_raw(std::int32_t line_a, std::int32_t line
 std::int32_t Vectorizer::add_crossing(std::int32_t line_a, std::int32_t line_b) {
   line_a_of_last_ = line_a;
   line_b_of_last_ = line_b;
+  shared_corner_of_last_ = false;
+  // A crossing that ideal_sides found to be a shared corner between the edge's ends.
+  if (line_b == forced_cut_)
+    for (int f = 0; f < forced_count_; ++f)
+      if (forced_[f].line == line_a) {
+        shared_corner_of_last_ = true;
+        return forced_[f].corner;
+      }
   // Two edges of one triangle (or of the window) cross at their shared corner: record the
   // corner itself, which is exact, instead of a crossing of two lines that may be nearly
   // parallel (a sliver) and so badly conditioned to recompute.
@@ -101,10 +109,9 @@ std::int32_t Vectorizer::add_crossing(std::int32_t line_a, std::int32_t line_b) 
     return std::int32_t(3 * t + corner);
   }
   // Edges of two triangles with a corner in common (a mesh vertex: equal positions) cross
-  // there too. Along a silhouette of a subdivided mesh the two halves of a split edge are
-  // collinear up to rounding, and their crossing, recomputed from the two lines, would
-  // be noise. Corners past the guard box are not on the engine's cut lines (see
-  // edge_cuts): no such claim there.
+  // there too. Near it (snap's reach) the corner is the better answer; ideal_sides makes
+  // sure of it where the two edges are nearly collinear (above). Corners past the guard
+  // box are not on the engine's cut lines (see edge_cuts): no such claim there.
   if (line_a < 3 * n_ && line_b < 3 * n_ && line_a != line_b) {
     const std::int32_t ta = line_a / 3, ea = line_a % 3, tb = line_b / 3, eb = line_b % 3;
     for (const std::int32_t i : {ea, (ea + 1) % 3}) {
@@ -141,7 +148,8 @@ std::int32_t Vectorizer::snap(std::int32_t prov, Point& p) {
     return prov;
   }
   constexpr i64 kSnapReach = 1 << 11;  // ~2e-6 of the window: sliver-crossing conditioning
-  if (std::llabs(corner.x - p.x) <= kSnapReach && std::llabs(corner.y - p.y) <= kSnapReach) {
+  if (shared_corner_of_last_ ||
+      (std::llabs(corner.x - p.x) <= kSnapReach && std::llabs(corner.y - p.y) <= kSnapReach)) {
     p = corner;
     return prov;
   }
@@ -300,6 +308,9 @@ int Vectorizer::classify_against(const Ring& r, const Point& a, const Point& b, 
     c[i] = c[j] = 0;
     touched = true;
   }
+  forced_count_ = 0;
+  forced_cut_ = cut_line;
+  if (side == 0 && cut_line < 3 * n_) touched |= ideal_sides(r, a, b, cut_line, s, c);
   if (!touched) return side;
   bool any_left = false, any_right = false;
   for (std::size_t i = 0; i < n; ++i) {
@@ -308,6 +319,73 @@ int Vectorizer::classify_against(const Ring& r, const Point& a, const Point& b, 
   }
   if (any_left && any_right) return 0;
   return any_right ? -1 : 1;
+}
+
+bool Vectorizer::ideal_sides(const Ring& r, const Point& a, const Point& b, std::int32_t cut_line, std::vector<int>& s,
+                             std::vector<i128>& c) const {
+  // An edge of r to be crossed whose line is a triangle edge with a corner M in common with
+  // the cut's edge: exactly, the two lines meet at M only, so a point X of that line lies on
+  // the side sign(t) * side(A) of the cut, with A the line's other corner and t the place
+  // of X along M -> A. Rounding may put an end of the edge on the other side (the two lines
+  // nearly collinear: the halves of a split mesh edge, or a row of a grid); then the edge
+  // would be crossed far from M, at a grazing angle, by a vertex that no provenance
+  // rebuilds (parallel lines: NaN). Such an end lies between the two rounded lines: it
+  // counts as on the cut.
+  const double* cut0 = tri_ + 9 * std::int64_t(cut_line / 3) + 3 * (cut_line % 3);
+  const double* cut1 = tri_ + 9 * std::int64_t(cut_line / 3) + 3 * ((cut_line % 3 + 1) % 3);
+  auto same = [](const double* u, const double* w) { return u[0] == w[0] && u[1] == w[1]; };
+  auto in_guard = [](const double* u) { return std::fabs(u[0]) <= kGuard && std::fabs(u[1]) <= kGuard; };
+  // Past the guard box the lines are not through the rounded corners (see edge_cuts).
+  constexpr double kCollinearUnits = 16.0;  // rounding of 4 corners, over a lever of 8 edge lengths
+  const double reach = kCollinearUnits * std::hypot(double(b.x - a.x), double(b.y - a.y));
+  const std::size_t n = r.size();
+  bool touched = false;
+  for (std::size_t i = 0; i < n; ++i) {
+    const std::size_t j = (i + 1 == n) ? 0 : i + 1;
+    const std::int32_t l = r[i].line;
+    if (s[i] * s[j] >= 0 || l >= 3 * n_) continue;  // not crossed, or not a triangle edge
+    const double* h0 = tri_ + 9 * std::int64_t(l / 3) + 3 * (l % 3);
+    const double* h1 = tri_ + 9 * std::int64_t(l / 3) + 3 * ((l % 3 + 1) % 3);
+    if (!in_guard(h0) || !in_guard(h1) || !in_guard(cut0) || !in_guard(cut1)) continue;
+    // Both corners of the edge's line within rounding of the cut: one line (a row of a
+    // grid), which no crossing of the two can rebuild. Its ends count as on the cut.
+    const Point q0{to_fixed(h0[0]), to_fixed(h0[1])}, q1{to_fixed(h1[0]), to_fixed(h1[1])};
+    if (std::fabs(double(cross(a, b, q0))) <= reach && std::fabs(double(cross(a, b, q1))) <= reach) {
+      s[i] = s[j] = 0;
+      c[i] = c[j] = 0;
+      touched = true;
+      continue;
+    }
+    const double *m = nullptr, *far = nullptr;
+    if (same(h0, cut0) || same(h0, cut1)) {
+      m = h0, far = h1;
+    } else if (same(h1, cut0) || same(h1, cut1)) {
+      m = h1, far = h0;
+    } else {
+      continue;
+    }
+    const Point pm{to_fixed(m[0]), to_fixed(m[1])}, pf{to_fixed(far[0]), to_fixed(far[1])};
+    const int side_far = orient(a, b, pf);
+    for (const std::size_t v : {i, j}) {
+      const i128 t = i128(r[v].p.x - pm.x) * (pf.x - pm.x) + i128(r[v].p.y - pm.y) * (pf.y - pm.y);
+      const int ideal = t > 0 ? side_far : (t < 0 ? -side_far : 0);
+      if (s[v] != 0 && s[v] != ideal) {
+        s[v] = 0;
+        c[v] = 0;
+        touched = true;
+      }
+    }
+    // Still crossed, with the corner between the ends: the crossing is the corner itself
+    // (add_crossing names it and snap puts it there, however far rounding put the
+    // constructed point).
+    constexpr i64 kSlack = 4;
+    const Point& p = r[i].p;
+    const Point& q = r[j].p;
+    if (s[i] * s[j] < 0 && forced_count_ < kMaxForced && pm.x >= std::min(p.x, q.x) - kSlack &&
+        pm.x <= std::max(p.x, q.x) + kSlack && pm.y >= std::min(p.y, q.y) - kSlack && pm.y <= std::max(p.y, q.y) + kSlack)
+      forced_[forced_count_++] = Forced{l, std::int32_t(3 * (l / 3) + (m == h0 ? l % 3 : (l % 3 + 1) % 3))};
+  }
+  return touched;
 }
 
 void Vectorizer::clip_to_window(Ring& poly) {

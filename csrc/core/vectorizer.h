@@ -92,6 +92,15 @@ class Vectorizer {
   std::int32_t snap(std::int32_t prov, Point& p);
   std::int32_t add_crossing_raw(std::int32_t line_a, std::int32_t line_b);
   std::int32_t line_a_of_last_ = -1, line_b_of_last_ = -1;  // of the last add_crossing, for snap
+  bool shared_corner_of_last_ = false;  // ideal_sides' corner: snap whatever the distance
+  // Crossings of the last classify_against that are a shared corner (ideal_sides).
+  struct Forced {
+    std::int32_t line, corner;
+  };
+  static constexpr int kMaxForced = 8;
+  mutable Forced forced_[kMaxForced];
+  mutable int forced_count_ = 0;
+  mutable std::int32_t forced_cut_ = -1;
   bool share_edge(std::int32_t a, std::int32_t b) const;
   double depth_of(std::int32_t owner, const Point& p) const;
   double ring_zmax(std::int32_t owner, const Ring& r) const;
@@ -143,6 +152,10 @@ class Vectorizer {
   std::int32_t canonical(std::int32_t line) const { return line < 3 * n_ ? canon_[line] : line; }
   int classify_against(const Ring& r, const Point& a, const Point& b, std::int32_t cut_line, std::vector<int>& s,
                        std::vector<i128>& c) const;
+  // classify_against's repair of ends rounding put across a cut whose line meets theirs
+  // at a shared corner only; true when it changed a side.
+  bool ideal_sides(const Ring& r, const Point& a, const Point& b, std::int32_t cut_line, std::vector<int>& s,
+                   std::vector<i128>& c) const;
   std::vector<LineRec> extra_lines_;  // ids from 3N + K on
   std::vector<ProvRec> extra_provs_;  // ids from 3N + K on
   Vbvh tree_;
