@@ -973,10 +973,9 @@ bool Vectorizer::cut_along(std::int64_t t64, int e) {
     // enters by at most kGrazeUnits counts as apart too: it runs along that host edge,
     // which an earlier cut along a nearly collinear edge made (a mesh edge split at its
     // midpoint, seen along a silhouette). Cutting there would cross that edge's line at
-    // a grazing angle far along it: a vertex that no provenance rebuilds well (8% of the
-    // light's vertices under the subdivided cow were such before this test, 5% after; see
-    // _directions in torchvec/shadow_beams.py). Not cutting leaves the host a sliver
-    // kGrazeUnits wide along the segment on the wrong side.
+    // a grazing angle far along it: a vertex that no provenance rebuilds well (ideal_sides
+    // repairs the crossings it can name; this test keeps the others from being made). Not
+    // cutting leaves the host a sliver kGrazeUnits wide along the segment on the wrong side.
     constexpr double kGrazeUnits = 4.0;
     const std::size_t nh = host.ring.size();
     bool apart = false;
