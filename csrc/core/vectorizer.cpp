@@ -335,9 +335,13 @@ bool Vectorizer::ideal_sides(const Ring& r, const Point& a, const Point& b, std:
   const double* cut1 = tri_ + 9 * std::int64_t(cut_line / 3) + 3 * ((cut_line % 3 + 1) % 3);
   auto same = [](const double* u, const double* w) { return u[0] == w[0] && u[1] == w[1]; };
   auto in_guard = [](const double* u) { return std::fabs(u[0]) <= kGuard && std::fabs(u[1]) <= kGuard; };
-  // Past the guard box the lines are not through the rounded corners (see edge_cuts).
-  constexpr double kCollinearUnits = 16.0;  // rounding of 4 corners, over a lever of 8 edge lengths
-  const double reach = kCollinearUnits * std::hypot(double(b.x - a.x), double(b.y - a.y));
+  // Distances to the cut, in fixed-point units (cross products over |b - a|): a line whose
+  // corners lie within kCollinearUnits of the cut is the cut's line up to rounding; an end
+  // is moved onto the cut only within kMoveUnits (two lines that agree at their corners to
+  // a unit drift apart along a short edge's lever; past that, the end is left alone).
+  constexpr double kCollinearUnits = 16.0, kMoveUnits = 64.0;
+  const double unit = std::hypot(double(b.x - a.x), double(b.y - a.y));
+  auto near_cut = [&](const Point& x, double units) { return std::fabs(double(cross(a, b, x))) <= units * unit; };
   const std::size_t n = r.size();
   bool touched = false;
   for (std::size_t i = 0; i < n; ++i) {
@@ -346,11 +350,13 @@ bool Vectorizer::ideal_sides(const Ring& r, const Point& a, const Point& b, std:
     if (s[i] * s[j] >= 0 || l >= 3 * n_) continue;  // not crossed, or not a triangle edge
     const double* h0 = tri_ + 9 * std::int64_t(l / 3) + 3 * (l % 3);
     const double* h1 = tri_ + 9 * std::int64_t(l / 3) + 3 * ((l % 3 + 1) % 3);
+    // Past the guard box the lines are not through the rounded corners (see edge_cuts).
     if (!in_guard(h0) || !in_guard(h1) || !in_guard(cut0) || !in_guard(cut1)) continue;
     // Both corners of the edge's line within rounding of the cut: one line (a row of a
     // grid), which no crossing of the two can rebuild. Its ends count as on the cut.
     const Point q0{to_fixed(h0[0]), to_fixed(h0[1])}, q1{to_fixed(h1[0]), to_fixed(h1[1])};
-    if (std::fabs(double(cross(a, b, q0))) <= reach && std::fabs(double(cross(a, b, q1))) <= reach) {
+    if (near_cut(q0, kCollinearUnits) && near_cut(q1, kCollinearUnits) && near_cut(r[i].p, kMoveUnits) &&
+        near_cut(r[j].p, kMoveUnits)) {
       s[i] = s[j] = 0;
       c[i] = c[j] = 0;
       touched = true;
@@ -369,7 +375,7 @@ bool Vectorizer::ideal_sides(const Ring& r, const Point& a, const Point& b, std:
     for (const std::size_t v : {i, j}) {
       const i128 t = i128(r[v].p.x - pm.x) * (pf.x - pm.x) + i128(r[v].p.y - pm.y) * (pf.y - pm.y);
       const int ideal = t > 0 ? side_far : (t < 0 ? -side_far : 0);
-      if (s[v] != 0 && s[v] != ideal) {
+      if (s[v] != 0 && s[v] != ideal && near_cut(r[v].p, kMoveUnits)) {
         s[v] = 0;
         c[v] = 0;
         touched = true;
