@@ -301,9 +301,15 @@ def _plane_normals(typ, a, b, vbeam, piece_dirs, win_dirs, tri, pts, t) -> torch
     return out
 
 
-def _rebuild(prov, vbeam, piece_dirs, win_dirs, tri, pts, t, keep=None) -> torch.Tensor:
-    """Vertex directions ``[V, 3]`` from provenance (rows outside ``keep`` are left zero)."""
+def _rebuild(prov, vbeam, piece_dirs, win_dirs, tri, pts, t, keep=None, sines=None) -> torch.Tensor:
+    """Vertex directions ``[V, 3]`` from provenance (rows outside ``keep`` are left zero).
+
+    ``sines``, when a list, receives float64 ``[V]``: the sine of the angle between the two
+    planes of each crossing (1 for other rows), constant.
+    """
     out = torch.zeros(prov.shape[0], 3, dtype=torch.float64)
+    if sines is not None:
+        sines.append(torch.ones(prov.shape[0], dtype=torch.float64))
     kind = prov[:, 0]
     sel = torch.ones_like(kind, dtype=torch.bool) if keep is None else keep
     m = sel & (kind == TRIANGLE_VERTEX)
@@ -320,6 +326,10 @@ def _rebuild(prov, vbeam, piece_dirs, win_dirs, tri, pts, t, keep=None) -> torch
         d = torch.linalg.cross(ma, mb, dim=-1)
         sign = torch.where((d.detach() * t["frame"][vb, 2]).sum(-1) < 0, -1.0, 1.0).to(torch.float64)
         out = out.index_put((m.nonzero().squeeze(1),), d * sign.unsqueeze(1))
+        if sines is not None:
+            with torch.no_grad():
+                norms = torch.linalg.vector_norm(ma, dim=-1) * torch.linalg.vector_norm(mb, dim=-1)
+                sines[0][m] = torch.linalg.vector_norm(d, dim=-1) / norms
     return out
 
 
@@ -334,14 +344,15 @@ def _directions(tri, pts, t) -> torch.Tensor:
     vbeam = torch.repeat_interleave(t["pbeam"], counts)
     piece_dirs = _piece_directions(tri, pts, t)
     win_dirs = _window_directions(t)
-    rebuilt = _unit(_rebuild(prov, vbeam, piece_dirs, win_dirs, tri, pts, t))
+    grad = tri.requires_grad or pts.requires_grad
+    sines = [] if grad else None
+    rebuilt = _unit(_rebuild(prov, vbeam, piece_dirs, win_dirs, tri, pts, t, sines=sines))
     engine = _unit(t["dirs"])
     half = t["window"][vbeam, 2:].amax(1)
     tol = _REBUILD_TOLERANCE * half.clamp_min(1e-3)
     err = (rebuilt.detach() - engine).abs().amax(1)
     suspect = ~(err <= tol)  # NaN is suspect too
-    grad = tri.requires_grad or pts.requires_grad
-    slide = _grazing_crossings(prov, vbeam, piece_dirs, win_dirs, tri, pts, t) if grad else torch.zeros_like(suspect)
+    slide = _grazing_crossings(prov, sines[0], t, tri) if grad else torch.zeros_like(suspect)
     out = rebuilt
     if bool(suspect.any()):
         # Correct but ill-conditioned crossings still lie on both named planes: no warning.
@@ -368,7 +379,7 @@ def _directions(tri, pts, t) -> torch.Tensor:
     return out
 
 
-def _grazing_crossings(prov, vbeam, piece_dirs, win_dirs, tri, pts, t) -> torch.Tensor:
+def _grazing_crossings(prov, sines, t, tri) -> torch.Tensor:
     """bool ``[V]``: crossings whose two planes meet at a grazing angle.
 
     Those are crossings of planes less than ``_GRAZING_SINE`` apart, and crossings of two
@@ -377,18 +388,9 @@ def _grazing_crossings(prov, vbeam, piece_dirs, win_dirs, tri, pts, t) -> torch.
     edge, along a silhouette) cross somewhere else along them. Either way its place along
     the planes is noise.
     """
-    out = prov[:, 0] == CROSSING
-    rows = out.nonzero().squeeze(1)
-    if rows.numel() == 0:
-        return out
-    with torch.no_grad():
-        pr, vb = prov[rows], vbeam[rows]
-        ma = _unit(_plane_normals(pr[:, 1], pr[:, 2], pr[:, 3], vb, piece_dirs, win_dirs, tri, pts, t))
-        mb = _unit(_plane_normals(pr[:, 4], pr[:, 5], pr[:, 6], vb, piece_dirs, win_dirs, tri, pts, t))
-        grazing = torch.linalg.vector_norm(torch.linalg.cross(ma, mb, dim=-1), dim=-1) < _GRAZING_SINE
-    out[rows] = grazing
-    te = (pr[:, 1] == TRIANGLE_EDGE) & (pr[:, 4] == TRIANGLE_EDGE) & ~grazing
-    rows = rows[te]
+    crossing = prov[:, 0] == CROSSING
+    out = crossing & (sines < _GRAZING_SINE)
+    rows = (crossing & ~out & (prov[:, 1] == TRIANGLE_EDGE) & (prov[:, 4] == TRIANGLE_EDGE)).nonzero().squeeze(1)
     if rows.numel() == 0:
         return out
     corners = tri.detach()
