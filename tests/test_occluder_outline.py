@@ -276,3 +276,32 @@ def test_gradient_under_a_subdivided_occluder_matches_the_plain_one(outline):
     fd = (weighted(plain, h) - weighted(plain, -h)) / (2 * h)
     torch.testing.assert_close(grads[0], fd, rtol=1e-7, atol=0)
     torch.testing.assert_close(grads[1], grads[0], rtol=1e-8, atol=0)
+
+
+def test_grazing_crossing_keeps_its_value_and_moves_across_its_planes():
+    # _across_planes: a crossing of two planes 1e-7 apart keeps the given value and takes
+    # the gradient of that value projected onto the planes' mean (a straight-through
+    # gradient, so gradcheck does not apply). Two pieces whose edge 0 planes (through the
+    # point, spanned by the piece's first two vertex directions) nearly agree.
+    from torchvec.provenance import CROSSING, TRIANGLE_EDGE
+    from torchvec.shadow_beams import _across_planes
+
+    base = torch.tensor([[1.0, 0.2, 2.0], [-0.5, 0.3, 2.0], [0.0, 1.0, 2.0]], dtype=F64)
+    tilted = base.clone()
+    tilted[1, 1] += 1e-7
+    dirs = torch.stack([base, tilted]).requires_grad_(True)
+    rows = torch.tensor([[CROSSING, TRIANGLE_EDGE, 0, 0, TRIANGLE_EDGE, 1, 0]])
+    value = torch.nn.functional.normalize(torch.tensor([[0.25, 0.25, 2.0]], dtype=F64), dim=1)
+    out = _across_planes(value, rows, torch.zeros(1, dtype=torch.int64), dirs, None, None, None, {})
+    assert torch.equal(out.detach(), value)
+    w = torch.tensor([0.3, -0.7, 0.2], dtype=F64)
+    (g,) = torch.autograd.grad((out * w).sum(), dirs)
+    # The same projection, written out here.
+    d = dirs.detach().clone().requires_grad_(True)
+    ma = torch.nn.functional.normalize(torch.linalg.cross(d[0, 0], d[0, 1], dim=-1), dim=0)
+    mb = torch.nn.functional.normalize(torch.linalg.cross(d[1, 0], d[1, 1], dim=-1), dim=0)
+    m = torch.nn.functional.normalize(ma + mb * torch.sign((ma * mb).sum()).detach(), dim=0)
+    projected = value[0] - (value[0] * m).sum() * m
+    (expected,) = torch.autograd.grad((projected * w).sum(), d)
+    torch.testing.assert_close(g, expected, rtol=1e-12, atol=1e-15)
+    assert float(g.abs().max()) > 1e-3

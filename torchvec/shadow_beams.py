@@ -424,7 +424,7 @@ def _across_planes(value, rows, vbeam, piece_dirs, win_dirs, tri, pts, t) -> tor
     mb = mb * torch.where((ma * mb).detach().sum(-1, keepdim=True) < 0, -1.0, 1.0)
     m = _unit(ma + mb)
     projected = value - (value * m).sum(-1, keepdim=True) * m
-    return value + projected - projected.detach()
+    return value + (projected - projected.detach())  # exactly value, with the projection's gradient
 
 
 def _clip_to_horizon(dirs, offsets, side):
