@@ -92,8 +92,7 @@ void find_classes(const double* tri, std::int64_t n, const std::vector<Point>& w
       const std::int64_t id = 3 * t + e;
       const double* p = v + 3 * e;
       const double* q = v + 3 * ((e + 1) % 3);
-      const bool in_guard =
-          std::fabs(p[0]) <= kGuard && std::fabs(p[1]) <= kGuard && std::fabs(q[0]) <= kGuard && std::fabs(q[1]) <= kGuard;
+      const bool in_guard = within_guard(p) && within_guard(q);
       if (in_guard) {
         const Point a{to_fixed(p[0]), to_fixed(p[1])}, b{to_fixed(q[0]), to_fixed(q[1])};
         int on_window = -1;

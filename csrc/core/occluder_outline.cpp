@@ -8,9 +8,8 @@ namespace tv {
 
 int fixed_winding(const double* xyz, Point* corners) {
   for (int j = 0; j < 3; ++j) {
-    const double x = xyz[3 * j], y = xyz[3 * j + 1];
-    if (!(std::fabs(x) <= kGuard && std::fabs(y) <= kGuard)) return 0;
-    corners[j] = Point{to_fixed(x), to_fixed(y)};
+    if (!within_guard(xyz + 3 * j)) return 0;
+    corners[j] = Point{to_fixed(xyz[3 * j]), to_fixed(xyz[3 * j + 1])};
   }
   return orient(corners[0], corners[1], corners[2]);
 }

@@ -92,12 +92,12 @@ std::int32_t Vectorizer::add_crossing_raw(std::int32_t line_a, std::int32_t line
 std::int32_t Vectorizer::add_crossing(std::int32_t line_a, std::int32_t line_b) {
   line_a_of_last_ = line_a;
   line_b_of_last_ = line_b;
-  shared_corner_of_last_ = false;
+  forced_corner_of_last_ = false;
   // A crossing that ideal_sides found to be a shared corner between the edge's ends.
   if (line_b == forced_cut_)
     for (int f = 0; f < forced_count_; ++f)
       if (forced_[f].line == line_a) {
-        shared_corner_of_last_ = true;
+        forced_corner_of_last_ = true;
         return forced_[f].corner;
       }
   // Two edges of one triangle (or of the window) cross at their shared corner: record the
@@ -113,15 +113,8 @@ std::int32_t Vectorizer::add_crossing(std::int32_t line_a, std::int32_t line_b) 
   // sure of it where the two edges are nearly collinear (above). Corners past the guard
   // box are not on the engine's cut lines (see edge_cuts): no such claim there.
   if (line_a < 3 * n_ && line_b < 3 * n_ && line_a != line_b) {
-    const std::int32_t ta = line_a / 3, ea = line_a % 3, tb = line_b / 3, eb = line_b % 3;
-    for (const std::int32_t i : {ea, (ea + 1) % 3}) {
-      const double* u = tri_ + 9 * std::int64_t(ta) + 3 * i;
-      if (!(std::fabs(u[0]) <= kGuard && std::fabs(u[1]) <= kGuard)) continue;
-      for (const std::int32_t j : {eb, (eb + 1) % 3}) {
-        const double* w = tri_ + 9 * std::int64_t(tb) + 3 * j;
-        if (u[0] == w[0] && u[1] == w[1]) return std::int32_t(3 * ta + i);
-      }
-    }
+    const int k = shared_corner(line_a, line_b);
+    if (k >= 0) return std::int32_t(3 * (line_a / 3) + k);
   }
   const std::int64_t wa = line_a - 3 * n_, wb = line_b - 3 * n_;
   if (wa >= 0 && wa < k_ && wb >= 0 && wb < k_ && wa != wb) {
@@ -139,8 +132,8 @@ std::int32_t Vectorizer::snap(std::int32_t prov, Point& p) {
   // rounding made approximate, and the constructed point is the better answer.
   Point corner;
   if (prov < 3 * n_) {
-    const double* v = tri_ + 9 * (prov / 3) + 3 * (prov % 3);
-    if (!(std::fabs(v[0]) <= kGuard && std::fabs(v[1]) <= kGuard)) return prov;
+    const double* v = corner_of(prov / 3, prov % 3);
+    if (!within_guard(v)) return prov;
     corner = Point{to_fixed(v[0]), to_fixed(v[1])};
   } else if (prov < 3 * n_ + k_) {
     corner = window_[prov - 3 * n_];
@@ -148,7 +141,7 @@ std::int32_t Vectorizer::snap(std::int32_t prov, Point& p) {
     return prov;
   }
   constexpr i64 kSnapReach = 1 << 11;  // ~2e-6 of the window: sliver-crossing conditioning
-  if (shared_corner_of_last_ ||
+  if (forced_corner_of_last_ ||
       (std::llabs(corner.x - p.x) <= kSnapReach && std::llabs(corner.y - p.y) <= kSnapReach)) {
     p = corner;
     return prov;
@@ -212,7 +205,7 @@ bool Vectorizer::fixed_point_polygon(std::int64_t t, Ring& out) {
   const double* v = tri_ + 9 * t;
   out.clear();
   bool inside_guard = true;
-  for (int k = 0; k < 3; ++k) inside_guard &= std::fabs(v[3 * k]) <= kGuard && std::fabs(v[3 * k + 1]) <= kGuard;
+  for (int k = 0; k < 3; ++k) inside_guard &= within_guard(v + 3 * k);
   if (inside_guard) {
     for (int k = 0; k < 3; ++k) {
       out.push_back(Vertex{Point{to_fixed(v[3 * k]), to_fixed(v[3 * k + 1])}, std::int32_t(3 * t + k),
@@ -293,7 +286,7 @@ bool Vectorizer::fixed_point_polygon(std::int64_t t, Ring& out) {
 }
 
 int Vectorizer::classify_against(const Ring& r, const Point& a, const Point& b, std::int32_t cut_line,
-                                 std::vector<int>& s, std::vector<i128>& c) const {
+                                 std::vector<int>& s, std::vector<i128>& c) {
   int side = classify(r, a, b, s, c);
   // An edge that lies on the cutting line itself (rounding left its ends a unit off)
   // must not be cut: its ends count as on the line. Cutting it would make a "crossing"
@@ -321,8 +314,21 @@ int Vectorizer::classify_against(const Ring& r, const Point& a, const Point& b, 
   return any_right ? -1 : 1;
 }
 
+int Vectorizer::shared_corner(std::int32_t line_a, std::int32_t line_b) const {
+  const std::int32_t ta = line_a / 3, ea = line_a % 3, tb = line_b / 3, eb = line_b % 3;
+  for (const int i : {ea, (ea + 1) % 3}) {
+    const double* u = corner_of(ta, i);
+    if (!within_guard(u)) continue;
+    for (const int j : {eb, (eb + 1) % 3}) {
+      const double* w = corner_of(tb, j);
+      if (u[0] == w[0] && u[1] == w[1]) return i;
+    }
+  }
+  return -1;
+}
+
 bool Vectorizer::ideal_sides(const Ring& r, const Point& a, const Point& b, std::int32_t cut_line, std::vector<int>& s,
-                             std::vector<i128>& c) const {
+                             std::vector<i128>& c) {
   // An edge of r to be crossed whose line is a triangle edge with a corner M in common with
   // the cut's edge: exactly, the two lines meet at M only, so a point X of that line lies on
   // the side sign(t) * side(A) of the cut, with A the line's other corner and t the place
@@ -331,10 +337,9 @@ bool Vectorizer::ideal_sides(const Ring& r, const Point& a, const Point& b, std:
   // would be crossed far from M, at a grazing angle, by a vertex that no provenance
   // rebuilds (parallel lines: NaN). Such an end lies between the two rounded lines: it
   // counts as on the cut.
-  const double* cut0 = tri_ + 9 * std::int64_t(cut_line / 3) + 3 * (cut_line % 3);
-  const double* cut1 = tri_ + 9 * std::int64_t(cut_line / 3) + 3 * ((cut_line % 3 + 1) % 3);
-  auto same = [](const double* u, const double* w) { return u[0] == w[0] && u[1] == w[1]; };
-  auto in_guard = [](const double* u) { return std::fabs(u[0]) <= kGuard && std::fabs(u[1]) <= kGuard; };
+  const std::int32_t tc = cut_line / 3, ec = cut_line % 3;
+  // Past the guard box the lines are not through the rounded corners (see edge_cuts).
+  if (!within_guard(corner_of(tc, ec)) || !within_guard(corner_of(tc, (ec + 1) % 3))) return false;
   // Distances to the cut, in fixed-point units (cross products over |b - a|): a line whose
   // corners lie within kCollinearUnits of the cut is the cut's line up to rounding; an end
   // is moved onto the cut only within kMoveUnits (two lines that agree at their corners to
@@ -348,10 +353,10 @@ bool Vectorizer::ideal_sides(const Ring& r, const Point& a, const Point& b, std:
     const std::size_t j = (i + 1 == n) ? 0 : i + 1;
     const std::int32_t l = r[i].line;
     if (s[i] * s[j] >= 0 || l >= 3 * n_) continue;  // not crossed, or not a triangle edge
-    const double* h0 = tri_ + 9 * std::int64_t(l / 3) + 3 * (l % 3);
-    const double* h1 = tri_ + 9 * std::int64_t(l / 3) + 3 * ((l % 3 + 1) % 3);
-    // Past the guard box the lines are not through the rounded corners (see edge_cuts).
-    if (!in_guard(h0) || !in_guard(h1) || !in_guard(cut0) || !in_guard(cut1)) continue;
+    const std::int32_t th = l / 3, eh = l % 3;
+    const double* h0 = corner_of(th, eh);
+    const double* h1 = corner_of(th, (eh + 1) % 3);
+    if (!within_guard(h0) || !within_guard(h1)) continue;
     // Both corners of the edge's line within rounding of the cut: one line (a row of a
     // grid), which no crossing of the two can rebuild. Its ends count as on the cut.
     const Point q0{to_fixed(h0[0]), to_fixed(h0[1])}, q1{to_fixed(h1[0]), to_fixed(h1[1])};
@@ -362,14 +367,10 @@ bool Vectorizer::ideal_sides(const Ring& r, const Point& a, const Point& b, std:
       touched = true;
       continue;
     }
-    const double *m = nullptr, *far = nullptr;
-    if (same(h0, cut0) || same(h0, cut1)) {
-      m = h0, far = h1;
-    } else if (same(h1, cut0) || same(h1, cut1)) {
-      m = h1, far = h0;
-    } else {
-      continue;
-    }
+    const int k = shared_corner(l, cut_line);  // corner M of the edge's triangle, on the cut's edge
+    if (k < 0) continue;
+    const double* m = corner_of(th, k);
+    const double* far = k == eh ? h1 : h0;
     const Point pm{to_fixed(m[0]), to_fixed(m[1])}, pf{to_fixed(far[0]), to_fixed(far[1])};
     const int side_far = orient(a, b, pf);
     for (const std::size_t v : {i, j}) {
@@ -389,7 +390,7 @@ bool Vectorizer::ideal_sides(const Ring& r, const Point& a, const Point& b, std:
     const Point& q = r[j].p;
     if (s[i] * s[j] < 0 && forced_count_ < kMaxForced && pm.x >= std::min(p.x, q.x) - kSlack &&
         pm.x <= std::max(p.x, q.x) + kSlack && pm.y >= std::min(p.y, q.y) - kSlack && pm.y <= std::max(p.y, q.y) + kSlack)
-      forced_[forced_count_++] = Forced{l, std::int32_t(3 * (l / 3) + (m == h0 ? l % 3 : (l % 3 + 1) % 3))};
+      forced_[forced_count_++] = Forced{l, std::int32_t(3 * th + k)};
   }
   return touched;
 }
@@ -847,9 +848,7 @@ void Vectorizer::edge_cuts(std::int32_t t, const Ring& tri) {
     const int e = l % 3;
     const double* p = v + 3 * e;
     const double* q = v + 3 * ((e + 1) % 3);
-    if (!(std::fabs(p[0]) <= kGuard && std::fabs(p[1]) <= kGuard && std::fabs(q[0]) <= kGuard &&
-          std::fabs(q[1]) <= kGuard))
-      continue;
+    if (!within_guard(p) || !within_guard(q)) continue;
     Point pa{to_fixed(p[0]), to_fixed(p[1])}, pb{to_fixed(q[0]), to_fixed(q[1])};
     if (i128(pb.x - pa.x) * (rb.x - ra.x) + i128(pb.y - pa.y) * (rb.y - ra.y) < 0) std::swap(pa, pb);
     w_.cut_a[j] = pa;
@@ -952,9 +951,7 @@ bool Vectorizer::cut_along(std::int64_t t64, int e) {
   const double* v = tri_ + 9 * t64;
   const double* p = v + 3 * e;
   const double* q = v + 3 * ((e + 1) % 3);
-  if (!(std::fabs(p[0]) <= kGuard && std::fabs(p[1]) <= kGuard && std::fabs(q[0]) <= kGuard &&
-        std::fabs(q[1]) <= kGuard))
-    return false;
+  if (!within_guard(p) || !within_guard(q)) return false;
   if (empty()) return true;
   const Point a{to_fixed(p[0]), to_fixed(p[1])}, b{to_fixed(q[0]), to_fixed(q[1])};
   if (a == b) return true;
@@ -978,10 +975,10 @@ bool Vectorizer::cut_along(std::int64_t t64, int e) {
     // these are the separating axes of a convex polygon and a segment. A segment that
     // enters by at most kGrazeUnits counts as apart too: it runs along that host edge,
     // which an earlier cut along a nearly collinear edge made (a mesh edge split at its
-    // midpoint, seen along a silhouette). Cutting there would cross that edge's line at
-    // a grazing angle far along it: a vertex that no provenance rebuilds well (ideal_sides
-    // repairs the crossings it can name; this test keeps the others from being made). Not
-    // cutting leaves the host a sliver kGrazeUnits wide along the segment on the wrong side.
+    // midpoint, seen along a silhouette). Cutting there only splits off a sliver along the
+    // segment (ideal_sides keeps its vertices sound): under the subdivided cow, 18% more
+    // light vertices without this test. Not cutting leaves the host a sliver kGrazeUnits
+    // wide along the segment on the wrong side.
     constexpr double kGrazeUnits = 4.0;
     const std::size_t nh = host.ring.size();
     bool apart = false;

@@ -92,15 +92,20 @@ class Vectorizer {
   std::int32_t snap(std::int32_t prov, Point& p);
   std::int32_t add_crossing_raw(std::int32_t line_a, std::int32_t line_b);
   std::int32_t line_a_of_last_ = -1, line_b_of_last_ = -1;  // of the last add_crossing, for snap
-  bool shared_corner_of_last_ = false;  // ideal_sides' corner: snap whatever the distance
-  // Crossings of the last classify_against that are a shared corner (ideal_sides).
+  bool forced_corner_of_last_ = false;  // one of forced_: snap whatever the distance
+  // Crossings of the last classify_against that are a shared corner (ideal_sides), read
+  // by add_crossing while the host is split along that cut.
   struct Forced {
     std::int32_t line, corner;
   };
   static constexpr int kMaxForced = 8;
-  mutable Forced forced_[kMaxForced];
-  mutable int forced_count_ = 0;
-  mutable std::int32_t forced_cut_ = -1;
+  Forced forced_[kMaxForced];
+  int forced_count_ = 0;
+  std::int32_t forced_cut_ = -1;
+  const double* corner_of(std::int64_t t, int k) const { return tri_ + 9 * t + 3 * k; }
+  // Corner k (0..2) of line_a's triangle that is an end of both edges (equal positions,
+  // within the guard box), or -1. Both lines must be triangle edges.
+  int shared_corner(std::int32_t line_a, std::int32_t line_b) const;
   bool share_edge(std::int32_t a, std::int32_t b) const;
   double depth_of(std::int32_t owner, const Point& p) const;
   double ring_zmax(std::int32_t owner, const Ring& r) const;
@@ -151,11 +156,11 @@ class Vectorizer {
   std::vector<std::int32_t> canon_;
   std::int32_t canonical(std::int32_t line) const { return line < 3 * n_ ? canon_[line] : line; }
   int classify_against(const Ring& r, const Point& a, const Point& b, std::int32_t cut_line, std::vector<int>& s,
-                       std::vector<i128>& c) const;
+                       std::vector<i128>& c);
   // classify_against's repair of ends rounding put across a cut whose line meets theirs
   // at a shared corner only; true when it changed a side.
   bool ideal_sides(const Ring& r, const Point& a, const Point& b, std::int32_t cut_line, std::vector<int>& s,
-                   std::vector<i128>& c) const;
+                   std::vector<i128>& c);
   std::vector<LineRec> extra_lines_;  // ids from 3N + K on
   std::vector<ProvRec> extra_provs_;  // ids from 3N + K on
   Vbvh tree_;
