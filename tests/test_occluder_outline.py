@@ -10,7 +10,8 @@ import trimesh
 from test_shadow_beams import UP, box, irradiance, quad
 from torchvec import SceneBVH
 from torchvec.closed_meshes import closed_surface_ids
-from torchvec.mesh_adjacency import face_neighbors
+from torchvec.mesh_adjacency import face_neighbors, weld_corners
+from torchvec.scene_bvh import FrustumHits
 from torchvec.shadow_beams import visible_light_polygons
 
 F64 = torch.float64
@@ -200,6 +201,46 @@ def test_outline_gradients_match_every_occluder():
         grads.append(torch.zeros(int(vid.max()) + 1, 3, dtype=F64).index_add(0, vid, tris.grad.reshape(-1, 3)))
     assert float(grads[1].abs().max()) > 1e-3
     torch.testing.assert_close(grads[0], grads[1], rtol=1e-8, atol=1e-11)
+
+
+def _shuffled_queries(monkeypatch, seed):
+    """Candidate lists in a random order per beam (the op's answer must not depend on it)."""
+    query = SceneBVH.query_batch
+
+    def shuffled(self, *args, **kwargs):
+        hits = query(self, *args, **kwargs)
+        rng = np.random.default_rng(seed)
+        idx = hits.indices.clone()
+        for b in range(hits.offsets.shape[0] - 1):
+            lo, hi = int(hits.offsets[b]), int(hits.offsets[b + 1])
+            idx[lo:hi] = idx[lo:hi][torch.as_tensor(rng.permutation(hi - lo))]
+        return FrustumHits(hits.offsets, idx)
+
+    monkeypatch.setattr(SceneBVH, "query_batch", shuffled)
+
+
+@pytest.mark.parametrize("seed", [1, 3])
+def test_gradients_do_not_depend_on_the_candidate_order(seed, monkeypatch):
+    # In these orders the outline cuts left a vertex where two nearly parallel edges cross,
+    # with another polygon's edge through it; it was rebuilt with an across-planes
+    # gradient, which let it leave that edge: the gradient was off by 0.25 at four mesh
+    # vertices (now such crossings keep their exact float64 rebuild, see _directions).
+    tris0, emitter, _ = _scene(3)
+    rng = np.random.default_rng(4)
+    pts = torch.tensor(np.c_[rng.uniform(-1.0, 1.0, (16, 2)), np.zeros(16)], dtype=F64)
+    weights = torch.arange(1, 17, dtype=F64)
+    corners = weld_corners(tris0).reshape(-1)
+    grads = []
+    for shuffle in (False, True):
+        with monkeypatch.context() as m:
+            if shuffle:
+                _shuffled_queries(m, seed)
+            tris = tris0.clone().requires_grad_(True)
+            e, _ = _light(tris, emitter, pts, UP, None, neighbors=face_neighbors(tris0))
+            (e * weights).sum().backward()
+        grads.append(torch.zeros(int(corners.max()) + 1, 3, dtype=F64).index_add(0, corners, tris.grad.reshape(-1, 3)))
+    assert float(grads[0].abs().max()) > 1e-3
+    torch.testing.assert_close(grads[1], grads[0], rtol=1e-8, atol=1e-11)
 
 
 def test_neighbors_argument_is_validated():

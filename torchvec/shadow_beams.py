@@ -105,6 +105,10 @@ _UNIT_TOLERANCE = 1e-6
 # window, but crossings of nearly parallel lines are rounded far worse (up to ~7e-6 seen
 # under the spot cow); a vertex rebuilt from wrong provenance is off by O(1).
 _REBUILD_TOLERANCE = 1e-5
+# A suspect vertex (above) on both of its planes, where they are not grazing (below), keeps
+# its rebuilt value if within this many tolerances of the engine's (its rounding error is at
+# most ~1e-9 / sine of the window, so 1e-3 of it at the grazing limit).
+_CONDITIONED_TOLERANCE = 100.0
 # Crossings of planes closer than this (sine of their angle) are rebuilt for their place
 # across the planes only (_across_planes): rounding to 2^-30 of the window moves them along
 # the planes by ~1e-4 of it.
@@ -360,9 +364,23 @@ def _directions(tri, pts, t) -> torch.Tensor:
         with torch.no_grad():
             pr, vb = prov[rows], vbeam[rows]
             on_planes = pr[:, 0] == CROSSING
+            normals = []
             for col in (1, 4):
                 m = _unit(_plane_normals(pr[:, col], pr[:, col + 1], pr[:, col + 2], vb, piece_dirs, win_dirs, tri, pts, t))
                 on_planes &= (m * engine[rows]).sum(-1).abs() <= tol[rows]
+                normals.append(m)
+            # Of those, crossings of planes that are not grazing are rebuilt to float64's
+            # accuracy (the engine's rounding, 2^-30 of the window, grows as 1 / sine along
+            # the planes; float64's stays ~1e-16 / sine): they keep the rebuilt value and its
+            # exact gradient, which moves them along both planes. A vertex where another
+            # polygon's edge passes (a T-junction) then stays on that edge, so the two sides'
+            # gradients cancel; across-planes gradients (below) would not keep it there.
+            sine = torch.linalg.vector_norm(torch.linalg.cross(normals[0], normals[1], dim=-1), dim=-1)
+            sound = on_planes & (sine >= _GRAZING_SINE) & (err[rows] <= _CONDITIONED_TOLERANCE * tol[rows])
+        if bool(sound.any()):
+            suspect[rows[sound]] = False
+            rows, on_planes = rows[~sound], on_planes[~sound]
+    if bool(suspect.any()):
         if not bool(on_planes.all()):
             warnings.warn(
                 f"{int((~on_planes).sum())} of {prov.shape[0]} light-polygon vertices do not lie on the planes their "
