@@ -12,6 +12,7 @@ from torchvec import SceneBVH
 from torchvec.closed_meshes import closed_surface_ids
 from torchvec.mesh_adjacency import face_neighbors, weld_corners
 from torchvec.scene_bvh import FrustumHits
+from torchvec import shadow_beams
 from torchvec.shadow_beams import visible_light_polygons
 
 F64 = torch.float64
@@ -221,6 +222,7 @@ def _shuffled_queries(monkeypatch, seed):
 
 @pytest.mark.parametrize("seed", [1, 3])
 def test_gradients_do_not_depend_on_the_candidate_order(seed, monkeypatch):
+    monkeypatch.setattr(shadow_beams, "_BEAMS_QUERY_THE_TREE", False)  # candidate lists, in a shuffled order
     # In these orders the outline cuts left a vertex where two nearly parallel edges cross,
     # with another polygon's edge through it; it was rebuilt with an across-planes
     # gradient, which let it leave that edge: the gradient was off by 0.25 at four mesh

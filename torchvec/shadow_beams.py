@@ -207,6 +207,13 @@ def _shift_pieces(prov: torch.Tensor, pieces_before: int) -> torch.Tensor:
     return prov
 
 
+# True: each beam queries the scene BVH from C++ (SceneBVH's shadow_beam_polygons), which
+# leaves the far layers of closed occluders out of the query itself. False: one batched
+# frustum query, then the op torchvec::shadow_beam_polygons over its candidate lists (the
+# same light, kept as the reference that tests compare the first with).
+_BEAMS_QUERY_THE_TREE = True
+
+
 def _run_engine(tri_d, emitter, pts_d, nrm_d, own_face, bvh, subtract=True, closed=None, neighbors=None):
     """The C++ stages over chunks of points; returns the concatenated tables."""
     out = {k: [] for k in ("point", "light", "frame", "window", "hull", "hull_size", "near", "dirs", "offsets", "pbeam", "face", "prov",
@@ -219,13 +226,18 @@ def _run_engine(tri_d, emitter, pts_d, nrm_d, own_face, bvh, subtract=True, clos
             tri_d, emitter, p, n, o, MAX_LIGHT_HALF_ANGLE)
         if point.shape[0] == 0:
             continue
-        # With closed meshes, no near plane in the query: the C++ stage must see the faces
-        # of a closed mesh that come nearer to the point than the beam's near plane.
-        query_near = near if closed is None else torch.zeros_like(near)
-        hits = bvh.query_batch(p[point], corners, query_near, far, axes=frame[:, 2].contiguous())
-        dirs, offsets, pbeam, face, prov, pieces, piece_beam = torch.ops.torchvec.shadow_beam_polygons(
-            tri_d, emitter, p, n, o, point, light, frame, window, hull, hull_size, near, hits.offsets, hits.indices,
-            subtract, closed, neighbors, far)
+        if _BEAMS_QUERY_THE_TREE:
+            dirs, offsets, pbeam, face, prov, pieces, piece_beam = bvh._tree.shadow_beam_polygons(
+                tri_d, emitter, p, n, o, point, light, frame, window, hull, hull_size, near, far, subtract, closed,
+                neighbors)
+        else:
+            # With closed meshes, no near plane in the query: the C++ stage must see the faces
+            # of a closed mesh that come nearer to the point than the beam's near plane.
+            query_near = near if closed is None else torch.zeros_like(near)
+            hits = bvh.query_batch(p[point], corners, query_near, far, axes=frame[:, 2].contiguous())
+            dirs, offsets, pbeam, face, prov, pieces, piece_beam = torch.ops.torchvec.shadow_beam_polygons(
+                tri_d, emitter, p, n, o, point, light, frame, window, hull, hull_size, near, hits.offsets, hits.indices,
+                subtract, closed, neighbors, far)
         out["point"].append(point + s0)
         out["light"].append(light)
         out["frame"].append(frame)

@@ -11,6 +11,8 @@
 #include <string>
 #include <utility>
 
+#include "face_side.h"
+
 #if defined(__SSE2__)
 #include <immintrin.h>
 #endif
@@ -340,7 +342,84 @@ bool triangle_test(const double* t, const Frustum& f, std::uint64_t mask) {
   return true;
 }
 
+// Appends the triangles meeting frustum f (less those `cull` leaves out) in traversal order.
+void traverse(const std::vector<SceneBvhNode>& nodes, const std::vector<std::int32_t>& prim,
+              const std::vector<double>& tri, const Frustum& f, const BehindCull* cull, std::vector<std::int64_t>& hits,
+              SceneBvhScratch& scratch) {
+  const bool culling = cull && cull->mesh && cull->drops;
+  auto& stack = scratch.stack;
+  stack.clear();
+  stack.emplace_back(0, f.planes == 64 ? ~std::uint64_t(0) : (std::uint64_t(1) << f.planes) - 1);
+  while (!stack.empty()) {
+    auto [ni, mask] = stack.back();
+    stack.pop_back();
+    const SceneBvhNode& node = nodes[ni];
+    if (!box_test(node, f, mask)) continue;
+    if (node.count == 0) {
+      stack.emplace_back(node.first + 1, mask);
+      stack.emplace_back(node.first, mask);
+      continue;
+    }
+    for (std::int32_t s = node.first; s < node.first + node.count; ++s) {
+      const double* t = tri.data() + 9 * std::size_t(s);
+      if (culling) {
+        const std::int64_t m = cull->mesh[prim[s]];
+        if (m != 0 && face_side(t, f.o) == (m > 0 ? -1 : 1) && cull->drops(cull->context, m < 0 ? -m : m)) continue;
+      }
+      if (!mask || triangle_test(t, f, mask)) hits.push_back(prim[s]);
+    }
+  }
+}
+
 }  // namespace
+
+std::string SceneBvh::query_one(const BeamBatch& beam, const BehindCull* cull, std::vector<std::int64_t>& hits,
+                                SceneBvhScratch& scratch) const {
+  if (beam.count != 1 || beam.k < 3 || beam.k > kMaxWindowCorners) return "query_one needs one beam of 3 to 62 corners";
+  if (nodes_.empty()) return "query on a scene BVH that was never built";
+  Frustum f;
+  std::string err = make_frustum(beam, 0, center_, radius_, f);
+  if (err.empty()) traverse(nodes_, prim_, tri_, f, cull, hits, scratch);
+  return err;
+}
+
+void SceneBvh::segment_leaves(const double* origin, const double* dir, double tmax, double margin,
+                              std::vector<std::int64_t>& out, SceneBvhScratch& scratch) const {
+  if (nodes_.empty()) return;
+  // Slabs: t in [t0, t1] inside the grown box along every axis (a zero direction
+  // component needs the origin inside that slab).
+  auto meets = [&](const SceneBvhNode& node) {
+    double t0 = 0.0, t1 = tmax;
+    for (int k = 0; k < 3; ++k) {
+      const double lo = node.lo[k] - margin - origin[k], hi = node.hi[k] + margin - origin[k];
+      if (dir[k] == 0.0) {
+        if (lo > 0.0 || hi < 0.0) return false;
+        continue;
+      }
+      const double inv = 1.0 / dir[k];
+      double a = lo * inv, b = hi * inv;
+      if (a > b) std::swap(a, b);
+      t0 = std::max(t0, a), t1 = std::min(t1, b);
+      if (t0 > t1) return false;
+    }
+    return true;
+  };
+  auto& stack = scratch.stack;
+  stack.clear();
+  stack.emplace_back(0, 0);
+  while (!stack.empty()) {
+    const std::int32_t ni = stack.back().first;
+    stack.pop_back();
+    const SceneBvhNode& node = nodes_[ni];
+    if (!meets(node)) continue;
+    if (node.count == 0) {
+      stack.emplace_back(node.first + 1, 0);
+      stack.emplace_back(node.first, 0);
+      continue;
+    }
+    for (std::int32_t s = node.first; s < node.first + node.count; ++s) out.push_back(prim_[s]);
+  }
+}
 
 void SceneBvh::build(const double* triangles, std::int64_t n) {
   if (n < 1) throw std::invalid_argument("triangles must not be empty");
@@ -435,6 +514,13 @@ void SceneBvh::refit(const double* triangles, std::int64_t n) {
       }
     }
   }
+  double radius2 = 0.0;
+  for (int k = 0; k < 3; ++k) {
+    center_[k] = 0.5 * (nodes_[0].lo[k] + nodes_[0].hi[k]);
+    const double h = 0.5 * (nodes_[0].hi[k] - nodes_[0].lo[k]);
+    radius2 += h * h;
+  }
+  radius_ = std::sqrt(radius2);
 }
 
 int SceneBvh::depth() const {
@@ -454,14 +540,6 @@ void SceneBvh::query(const BeamBatch& beams, FrustumHits& out) const {
     throw std::invalid_argument("windows must have between 3 and " + std::to_string(kMaxWindowCorners) +
                                 " corners, got " + std::to_string(beams.k));
   if (nodes_.empty()) throw std::invalid_argument("query on a scene BVH that was never built");
-  const SceneBvhNode& root = nodes_[0];
-  double center[3], radius2 = 0.0;
-  for (int k = 0; k < 3; ++k) {
-    center[k] = 0.5 * (root.lo[k] + root.hi[k]);
-    const double h = 0.5 * (root.hi[k] - root.lo[k]);
-    radius2 += h * h;
-  }
-  const double radius = std::sqrt(radius2);
 
   const std::int64_t chunks = (beams.count + kBeamChunk - 1) / kBeamChunk;
   std::vector<std::vector<std::int64_t>> chunk_hits(chunks), chunk_counts(chunks);
@@ -472,35 +550,21 @@ void SceneBvh::query(const BeamBatch& beams, FrustumHits& out) const {
 #pragma omp parallel for schedule(dynamic, 1) if (beams.count >= kSerialBelowBeams)
 #endif
   for (std::int64_t ch = 0; ch < chunks; ++ch) {
-    thread_local std::vector<std::pair<std::int32_t, std::uint64_t>> stack;
+    SceneBvhScratch scratch;
     Frustum f;
     // Local vectors, moved out at the end: neighbouring chunks run on other threads, and
     // pushing into chunk_hits[ch] directly would write to a shared cache line.
     std::vector<std::int64_t> hits, counts;
     const std::int64_t b1 = std::min(beams.count, (ch + 1) * kBeamChunk);
     for (std::int64_t b = ch * kBeamChunk; b < b1; ++b) {
-      std::string err = make_frustum(beams, b, center, radius, f);
+      std::string err = make_frustum(beams, b, center_, radius_, f);
       if (!err.empty()) {
         chunk_error[ch] = std::move(err);
         chunk_bad[ch] = b;
         break;
       }
       const std::size_t start = hits.size();
-      stack.clear();
-      stack.emplace_back(0, f.planes == 64 ? ~std::uint64_t(0) : (std::uint64_t(1) << f.planes) - 1);
-      while (!stack.empty()) {
-        auto [ni, mask] = stack.back();
-        stack.pop_back();
-        const SceneBvhNode& node = nodes_[ni];
-        if (!box_test(node, f, mask)) continue;
-        if (node.count == 0) {
-          stack.emplace_back(node.first + 1, mask);
-          stack.emplace_back(node.first, mask);
-          continue;
-        }
-        for (std::int32_t s = node.first; s < node.first + node.count; ++s)
-          if (!mask || triangle_test(tri_.data() + 9 * std::size_t(s), f, mask)) hits.push_back(prim_[s]);
-      }
+      traverse(nodes_, prim_, tri_, f, nullptr, hits, scratch);
       std::sort(hits.begin() + std::ptrdiff_t(start), hits.end());
       counts.push_back(std::int64_t(hits.size() - start));
     }

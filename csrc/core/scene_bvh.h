@@ -30,6 +30,8 @@
 #pragma once
 
 #include <cstdint>
+#include <string>
+#include <utility>
 #include <vector>
 
 namespace tv {
@@ -62,6 +64,21 @@ struct FrustumHits {
   std::vector<std::int64_t> indices;  // [M]
 };
 
+// Leaves out of one query the faces of chosen closed meshes that the origin sees from
+// behind (face_side.h): the far layer of a mesh lying between a shading point and a light
+// (shadow_beams.h says when that is exact).
+struct BehindCull {
+  const std::int64_t* mesh = nullptr;  // [N] per triangle: +m (normals outward), -m (inward), 0: never left out
+  // Whether mesh m >= 1 loses its faces seen from behind (asked only for such faces).
+  bool (*drops)(const void* context, std::int64_t m) = nullptr;
+  const void* context = nullptr;
+};
+
+// Traversal scratch of one thread (query_one, segment_leaves).
+struct SceneBvhScratch {
+  std::vector<std::pair<std::int32_t, std::uint64_t>> stack;
+};
+
 class SceneBvh {
  public:
   // Build over n triangles ([n][3][3] float64, copied). Throws std::invalid_argument for
@@ -77,6 +94,23 @@ class SceneBvh {
   // axis, near < 0 or far <= near, or non-finite values.
   void query(const BeamBatch& beams, FrustumHits& out) const;
 
+  // Beam 0 of `beam` alone, on the calling thread, for callers that run their own loop
+  // over beams: its triangles are appended to `hits` in traversal order (not sorted),
+  // less those `cull` leaves out (nullptr: none). Returns the error query() would throw
+  // for this beam, or an empty string.
+  std::string query_one(const BeamBatch& beam, const BehindCull* cull, std::vector<std::int64_t>& hits,
+                        SceneBvhScratch& scratch) const;
+
+  // Appends the triangles of every leaf whose box, grown by `margin` on every side, meets
+  // the segment origin + t dir, 0 <= t <= tmax: every triangle that passes within `margin`
+  // of the segment, and others (callers test them exactly).
+  void segment_leaves(const double* origin, const double* dir, double tmax, double margin,
+                      std::vector<std::int64_t>& out, SceneBvhScratch& scratch) const;
+
+  // Radius of a ball around the scene's box centre that holds the whole scene.
+  double scene_radius() const { return radius_; }
+  const double* scene_center() const { return center_; }
+
   std::int64_t num_triangles() const { return std::int64_t(prim_.size()); }
   const std::vector<SceneBvhNode>& nodes() const { return nodes_; }
   // Original triangle index of every slot.
@@ -87,6 +121,7 @@ class SceneBvh {
   std::vector<SceneBvhNode> nodes_;
   std::vector<std::int32_t> prim_;  // slot -> original triangle index
   std::vector<double> tri_;         // [n][9] triangles in slot order
+  double center_[3] = {0.0, 0.0, 0.0}, radius_ = 0.0;  // of the root box (refit)
 };
 
 }  // namespace tv

@@ -5,11 +5,14 @@
 #include <cmath>
 #include <limits>
 #include <stdexcept>
+#include <string>
 #include <utility>
 
+#include "face_side.h"
 #include "fixed_point.h"
 #include "occluder_outline.h"
 #include "provenance.h"
+#include "scene_bvh.h"
 #include "vectorizer.h"
 
 #ifdef TORCHVEC_WITH_OPENMP
@@ -20,9 +23,6 @@ namespace tv {
 
 namespace {
 
-// A face whose plane passes within this fraction of (distance + face size) of the point
-// is seen edge-on: it covers no solid angle, and rounding decides which side it is on.
-constexpr double kEdgeOnRelative = 1e-9;
 // Projected pieces whose doubled area is below this fraction of their squared size are
 // segments (as in torchvec/projection.py): dropped.
 constexpr double kDegenerateRelArea = 1e-15;
@@ -43,22 +43,6 @@ inline void cross3(const double* a, const double* b, double* out) {
   out[2] = a[0] * b[1] - a[1] * b[0];
 }
 inline double norm3(const double* a) { return std::sqrt(dot3(a, a)); }
-
-// +1: the point is in front of the face (its normal (v1 - v0) x (v2 - v0) points to it),
-// -1: behind, 0: edge-on or degenerate face.
-int face_side(const double* v, const double* p) {
-  double e1[3], e2[3], n[3], d[3];
-  sub3(v + 3, v, e1);
-  sub3(v + 6, v, e2);
-  cross3(e1, e2, n);
-  sub3(p, v, d);
-  const double len = norm3(n);
-  if (!(len > 0.0)) return 0;
-  const double dist = dot3(n, d) / len;
-  const double scale = norm3(d) + norm3(e1) + norm3(e2);
-  if (std::fabs(dist) <= kEdgeOnRelative * scale) return 0;
-  return dist > 0.0 ? 1 : -1;
-}
 
 std::vector<std::vector<std::int64_t>> faces_by_light(const ShadowInputs& in) {
   std::int64_t lights = 0;
@@ -472,9 +456,16 @@ struct ClosedWinding {
 // too) keeps all its faces. And a ray leaving the point's own face downwards enters the
 // mesh there at once: the own face's mesh keeps all its faces unless the whole window
 // lies above the own face's plane (`window_dirs`: the beam's 4 corner directions).
+//
+// Faces are read from two lists: `near_faces` for that near condition and `ray_faces` for
+// the count. Given the beam's candidates, both are the candidates. Given the scene BVH
+// instead (shadow_beam_polygons_traced), they are the faces meeting the frustum up to
+// twice the near distance (a face meeting it nearer than the near plane is among them)
+// and the leaves along the axis (every face the count can meet, see segment_leaves).
 void closed_windings(const ShadowInputs& in, const LightPlanes& planes, std::int64_t l, int point_side, const double* p,
-                     const double* a, double near, const double* window_dirs, const std::int64_t* hits,
-                     std::int64_t num_hits, std::int64_t own, std::vector<ClosedWinding>& out) {
+                     const double* a, double near, const double* window_dirs, const std::int64_t* near_faces,
+                     std::int64_t num_near, const std::int64_t* ray_faces, std::int64_t num_ray, std::int64_t own,
+                     std::vector<ClosedWinding>& out) {
   constexpr double kNearMiss = 1e-9;
   auto entry = [&](std::int64_t m) -> ClosedWinding& {
     for (ClosedWinding& x : out)
@@ -491,20 +482,28 @@ void closed_windings(const ShadowInputs& in, const LightPlanes& planes, std::int
     ClosedWinding& w = entry(std::llabs(in.closed[own]));
     for (int k = 0; k < 4; ++k) w.ambiguous |= !(dot3(n, window_dirs + 3 * k) * (in.closed[own] > 0 ? 1.0 : -1.0) > 0.0);
   }
-  for (std::int64_t h = 0; h < num_hits; ++h) {
-    const std::int64_t f = hits[h];
-    if (f == own || in.closed[f] == 0 || in.emitter[f] >= 0) continue;
+  auto counted = [&](std::int64_t f) -> ClosedWinding* {  // nullptr: not a face of a mesh being counted
+    if (f == own || in.closed[f] == 0 || in.emitter[f] >= 0) return nullptr;
     const std::int64_t m = std::llabs(in.closed[f]);
-    if (planes.side_of(m, l) != point_side) continue;
-    ClosedWinding* w = &entry(m);
-    if (w->ambiguous) continue;
-    const double* v = in.triangles + 9 * f;
-    double e1[3], e2[3], q[3], s[3], r[3];
+    if (planes.side_of(m, l) != point_side) return nullptr;
+    return &entry(m);
+  };
+  for (std::int64_t h = 0; h < num_near; ++h) {
+    ClosedWinding* w = counted(near_faces[h]);
+    if (!w || w->ambiguous) continue;
+    const double* v = in.triangles + 9 * near_faces[h];
     for (int j = 0; j < 3; ++j) {
+      double s[3];
       sub3(v + 3 * j, p, s);
       w->ambiguous |= dot3(a, s) < 2.0 * near;
     }
-    if (w->ambiguous) continue;
+  }
+  for (std::int64_t h = 0; h < num_ray; ++h) {
+    const std::int64_t f = ray_faces[h];
+    ClosedWinding* w = counted(f);
+    if (!w || w->ambiguous) continue;
+    const double* v = in.triangles + 9 * f;
+    double e1[3], e2[3], q[3], s[3], r[3];
     // Moller-Trumbore, with near misses of an edge, of the plane or of the origin flagged.
     sub3(v + 3, v, e1);
     sub3(v + 6, v, e2);
@@ -540,6 +539,40 @@ void closed_windings(const ShadowInputs& in, const LightPlanes& planes, std::int
   for (ClosedWinding& w : out) w.outside = !w.ambiguous && w.winding == 0;
 }
 
+// Whether a beam leaves out the faces seen from behind of closed mesh m: m lies wholly on
+// the point's side of the light's plane and the count found the point outside it (a mesh
+// the count never met has winding 0: outside). See closed_windings.
+struct DropRule {
+  const LightPlanes* planes = nullptr;
+  std::int64_t light = 0;
+  int point_side = 0;
+  const std::vector<ClosedWinding>* windings = nullptr;
+};
+
+bool drops_mesh(const void* context, std::int64_t m) {
+  const DropRule& r = *static_cast<const DropRule*>(context);
+  if (r.planes->side_of(m, r.light) != r.point_side) return false;
+  for (const ClosedWinding& w : *r.windings)
+    if (w.mesh == m) return w.outside;
+  return true;
+}
+
+// A beam that finds its own candidates in the scene BVH (shadow_beam_polygons_traced).
+struct Tracer {
+  const SceneBvh* bvh = nullptr;
+  const std::int64_t* cull_mesh = nullptr;  // [F]: in.closed, 0 for emitting faces (never left out)
+};
+
+// Per-thread scratch of run_beam's traced mode.
+struct TraceScratch {
+  SceneBvhScratch bvh;
+  std::vector<std::int64_t> hits, near_faces, ray_faces;
+};
+
+// Relative margin (of the scene's size and the point's distance from it) of the boxes
+// along a beam's axis: far above the rounding of the count's own near-miss tests (1e-9).
+constexpr double kAxisLeafMargin = 1e-7;
+
 struct Piece {
   std::int64_t face;
   std::int64_t a[3], b[3];  // vertex j: corner a[j] if a[j] == b[j], else near crossing on edge a[j] -> b[j]
@@ -550,11 +583,14 @@ struct Piece {
 struct BeamResult {
   std::vector<double> directions;
   std::vector<std::int64_t> counts, face, prov, pieces;
+  std::string error;  // traced mode: the scene BVH refused the beam's frustum
 };
 
 // One beam: candidates -> pieces -> engine -> light polygons.
+// hits / num_hits: the beam's candidates, or (tracer.bvh set) found here.
 void run_beam(const ShadowInputs& in, const ShadowBeams& beams, std::int64_t bi, const std::int64_t* hits,
-              std::int64_t num_hits, bool subtract, const LightPlanes& planes, Vectorizer& engine, BeamResult& res) {
+              std::int64_t num_hits, bool subtract, const LightPlanes& planes, const Tracer& tracer, TraceScratch& ts,
+              Vectorizer& engine, BeamResult& res) {
   thread_local std::vector<double> tri;
   thread_local std::vector<std::int64_t> labels;
   thread_local std::vector<Piece> pieces;
@@ -569,6 +605,7 @@ void run_beam(const ShadowInputs& in, const ShadowBeams& beams, std::int64_t bi,
   const double* a = u + 6;
   const double cx = beams.window[4 * bi], cy = beams.window[4 * bi + 1];
   const double hx = beams.window[4 * bi + 2], hy = beams.window[4 * bi + 3];
+  const double inv_hx = 1.0 / hx, inv_hy = 1.0 / hy;
   const double near = beams.near[bi];
   const std::int64_t own = in.own_face[s];
   const double* win = &beams.hull[2 * kMaxWindowHull * bi];
@@ -580,11 +617,12 @@ void run_beam(const ShadowInputs& in, const ShadowBeams& beams, std::int64_t bi,
   // False when the piece misses the window.
   auto add_piece = [&](const Piece& pc, const double (*d)[3], std::int64_t label) -> bool {
     double xyz[3][3];
+    // One division per corner, reciprocals for the rest: divisions dominated this loop.
     for (int j = 0; j < 3; ++j) {
-      const double z = dot3(a, d[j]);
-      xyz[j][0] = (dot3(u, d[j]) / z - cx) / hx;
-      xyz[j][1] = (dot3(v, d[j]) / z - cy) / hy;
-      xyz[j][2] = -1.0 / z;
+      const double w = 1.0 / dot3(a, d[j]);
+      xyz[j][0] = (dot3(u, d[j]) * w - cx) * inv_hx;
+      xyz[j][1] = (dot3(v, d[j]) * w - cy) * inv_hy;
+      xyz[j][2] = -w;
     }
     const double e1x = xyz[1][0] - xyz[0][0], e1y = xyz[1][1] - xyz[0][1];
     const double e2x = xyz[2][0] - xyz[0][0], e2y = xyz[2][1] - xyz[0][1];
@@ -617,6 +655,37 @@ void run_beam(const ShadowInputs& in, const ShadowBeams& beams, std::int64_t bi,
   // beam is wider: more faces). Only where subtraction may run (planar light).
   thread_local std::vector<ClosedWinding> windings;
   windings.clear();
+  DropRule rule;
+  bool counted = false;  // the closed meshes were counted: `rule` may leave out far layers
+  // Traced mode: the frustum of the scene BVH's queries, through the engine's window (the
+  // light's hull: up to 1/8 fewer candidates than through its bounding box), or through
+  // the bounding box where the tree finds the hull's corners too nearly collinear.
+  double corners[3 * kMaxWindowHull], box_corners[12];
+  BeamBatch frustum, box_frustum;
+  if (tracer.bvh) {
+    for (int w = 0; w < k; ++w) {
+      const double X = cx + win[2 * w] * hx, Y = cy + win[2 * w + 1] * hy;
+      for (int c = 0; c < 3; ++c) corners[3 * w + c] = p[c] + a[c] + X * u[c] + Y * v[c];
+    }
+    const double cu[4] = {-1.0, 1.0, 1.0, -1.0}, cv[4] = {-1.0, -1.0, 1.0, 1.0};
+    for (int w = 0; w < 4; ++w) {
+      const double X = cx + cu[w] * hx, Y = cy + cv[w] * hy;
+      for (int c = 0; c < 3; ++c) box_corners[3 * w + c] = p[c] + a[c] + X * u[c] + Y * v[c];
+    }
+    frustum.origins = p, frustum.windows = corners, frustum.axes = a, frustum.count = 1, frustum.k = k;
+    box_frustum = frustum;
+    box_frustum.windows = box_corners, box_frustum.k = 4;
+  }
+  // One scene BVH query of the beam (far: its far distance, near: 0 for none).
+  auto query = [&](double query_near, double query_far, const BehindCull* behind, std::vector<std::int64_t>& out) {
+    frustum.near = box_frustum.near = &query_near;
+    frustum.far = box_frustum.far = &query_far;
+    const std::size_t start = out.size();
+    if (tracer.bvh->query_one(frustum, behind, out, ts.bvh).empty()) return true;
+    out.resize(start);
+    res.error = tracer.bvh->query_one(box_frustum, behind, out, ts.bvh);
+    return res.error.empty();
+  };
   if (in.closed && planes.planar[std::size_t(l)]) {
     const double h = dot3(&planes.plane[4 * l], p) - planes.plane[4 * l + 3];
     const int point_side = h > 0.0 ? 1 : (h < 0.0 ? -1 : 0);
@@ -630,15 +699,39 @@ void run_beam(const ShadowInputs& in, const ShadowBeams& beams, std::int64_t bi,
     // would be missed. A beam's axis points into the light's hull, but a cube-face beam's
     // (split_beams) need not point at the light at all.
     const double t_light = -h / dot3(&planes.plane[4 * l], a);
-    if (point_side != 0 && t_light > 0.0 && t_light <= beams.far[bi])
-      closed_windings(in, planes, l, point_side, p, a, near, window_dirs, hits, num_hits, own, windings);
+    if (point_side != 0 && t_light > 0.0 && t_light <= beams.far[bi]) {
+      counted = true;
+      rule = DropRule{&planes, l, point_side, &windings};
+      if (tracer.bvh) {
+        ts.near_faces.clear(), ts.ray_faces.clear();
+        if (!query(0.0, 2.0 * near, nullptr, ts.near_faces)) return;
+        double to_center[3];
+        sub3(p, tracer.bvh->scene_center(), to_center);
+        const double margin = kAxisLeafMargin * (tracer.bvh->scene_radius() + norm3(to_center));
+        tracer.bvh->segment_leaves(p, a, beams.far[bi], margin, ts.ray_faces, ts.bvh);
+        closed_windings(in, planes, l, point_side, p, a, near, window_dirs, ts.near_faces.data(),
+                        std::int64_t(ts.near_faces.size()), ts.ray_faces.data(), std::int64_t(ts.ray_faces.size()),
+                        own, windings);
+      } else {
+        closed_windings(in, planes, l, point_side, p, a, near, window_dirs, hits, num_hits, hits, num_hits, own,
+                        windings);
+      }
+    }
   }
+  if (tracer.bvh) {
+    // With closed meshes, no near plane in the query: the count above and the near-plane
+    // clipping below must see the faces of a closed mesh nearer than the near plane.
+    BehindCull behind;
+    behind.mesh = tracer.cull_mesh, behind.drops = drops_mesh, behind.context = &rule;
+    ts.hits.clear();
+    if (!query(in.closed ? 0.0 : near, beams.far[bi], counted ? &behind : nullptr, ts.hits)) return;
+    hits = ts.hits.data();
+    num_hits = std::int64_t(ts.hits.size());
+  }
+  // The query above already left these out; candidates given by the caller still hold them.
   auto cull = [&](std::int64_t f, int side) {
-    if (windings.empty() || in.closed[f] == 0 || in.emitter[f] >= 0) return false;
-    const std::int64_t m = std::llabs(in.closed[f]);
-    for (const ClosedWinding& w : windings)
-      if (w.mesh == m) return w.outside && (in.closed[f] > 0 ? side < 0 : side > 0);
-    return false;
+    if (!counted || in.closed[f] == 0 || in.emitter[f] >= 0) return false;
+    return (in.closed[f] > 0 ? side < 0 : side > 0) && drops_mesh(&rule, std::llabs(in.closed[f]));
   };
   for (std::int64_t h = 0; h < num_hits; ++h) {
     const std::int64_t f = hits[h];
@@ -873,8 +966,11 @@ void setup_shadow_beams(const ShadowInputs& in, double max_half_angle, ShadowBea
   }
 }
 
-void shadow_beam_polygons(const ShadowInputs& in, const ShadowBeams& beams, const std::int64_t* hit_offsets,
-                          const std::int64_t* hit_indices, bool subtract, ShadowPolygons& out) {
+namespace {
+
+// Both entry points: the beams in parallel, then their results in beam order.
+void run_beams(const ShadowInputs& in, const ShadowBeams& beams, const std::int64_t* hit_offsets,
+               const std::int64_t* hit_indices, const Tracer& tracer, bool subtract, ShadowPolygons& out) {
   const std::int64_t nb = beams.count();
   const LightPlanes planes = light_planes(in, faces_by_light(in));
   std::vector<BeamResult> per(static_cast<std::size_t>(nb));
@@ -883,14 +979,25 @@ void shadow_beam_polygons(const ShadowInputs& in, const ShadowBeams& beams, cons
 #endif
   {
     Vectorizer engine;  // one engine (and its scratch) per thread
+    TraceScratch ts;
 #ifdef TORCHVEC_WITH_OPENMP
 #pragma omp for schedule(dynamic, 8)
 #endif
-    for (std::int64_t b = 0; b < nb; ++b)
-      run_beam(in, beams, b, hit_indices + hit_offsets[b], hit_offsets[b + 1] - hit_offsets[b], subtract, planes,
-               engine, per[b]);
+    for (std::int64_t b = 0; b < nb; ++b) {
+      const std::int64_t* hits = hit_indices ? hit_indices + hit_offsets[b] : nullptr;
+      const std::int64_t num_hits = hit_indices ? hit_offsets[b + 1] - hit_offsets[b] : 0;
+      run_beam(in, beams, b, hits, num_hits, subtract, planes, tracer, ts, engine, per[b]);
+    }
   }
+  for (std::int64_t b = 0; b < nb; ++b)
+    if (!per[b].error.empty()) throw std::invalid_argument("beam " + std::to_string(b) + ": " + per[b].error);
   out = ShadowPolygons{};
+  // Sized exactly up front: the torch glue adopts these vectors as tensors, capacity and all.
+  std::size_t dirs = 0, prov = 0, pieces = 0, polys = 0;
+  for (const BeamResult& r : per)
+    dirs += r.directions.size(), prov += r.prov.size(), pieces += r.pieces.size(), polys += r.counts.size();
+  out.directions.reserve(dirs), out.prov.reserve(prov), out.pieces.reserve(pieces);
+  out.piece_beam.reserve(pieces / 7), out.offsets.reserve(polys + 1), out.beam.reserve(polys), out.face.reserve(polys);
   out.offsets.assign(1, 0);
   for (std::int64_t b = 0; b < nb; ++b) {
     BeamResult& r = per[b];
@@ -915,6 +1022,31 @@ void shadow_beam_polygons(const ShadowInputs& in, const ShadowBeams& beams, cons
       out.face.push_back(r.face[k]);
     }
   }
+}
+
+}  // namespace
+
+void shadow_beam_polygons(const ShadowInputs& in, const ShadowBeams& beams, const std::int64_t* hit_offsets,
+                          const std::int64_t* hit_indices, bool subtract, ShadowPolygons& out) {
+  run_beams(in, beams, hit_offsets, hit_indices, Tracer{}, subtract, out);
+}
+
+void shadow_beam_polygons_traced(const ShadowInputs& in, const ShadowBeams& beams, const SceneBvh& bvh, bool subtract,
+                                 ShadowPolygons& out) {
+  if (bvh.num_triangles() != in.num_faces)
+    throw std::invalid_argument("the scene BVH holds " + std::to_string(bvh.num_triangles()) + " triangles, not " +
+                                std::to_string(in.num_faces));
+  if (beams.far.size() != beams.point.size()) throw std::invalid_argument("far is required (the depth of each query)");
+  std::vector<std::int64_t> cull_mesh;
+  if (in.closed) {
+    cull_mesh.assign(in.closed, in.closed + in.num_faces);
+    for (std::int64_t f = 0; f < in.num_faces; ++f)
+      if (in.emitter[f] >= 0) cull_mesh[std::size_t(f)] = 0;
+  }
+  Tracer tracer;
+  tracer.bvh = &bvh;
+  tracer.cull_mesh = in.closed ? cull_mesh.data() : nullptr;
+  run_beams(in, beams, nullptr, nullptr, tracer, subtract, out);
 }
 
 }  // namespace tv

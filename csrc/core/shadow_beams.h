@@ -1,7 +1,8 @@
 // Shadow beams (paper §5.2): from a shading point towards one area light, the discrete
 // part of "which parts of the light does the point see?". Two stages, batched over
 // (shading point, light) pairs, so that the caller can run the scene BVH's frustum query
-// in between with its own tree (torchvec/shadow_beams.py drives them):
+// in between with its own tree, or hand stage 2 the tree itself (torchvec/shadow_beams.py
+// drives them, the second way by default: shadow_beam_polygons_traced below):
 //
 //   1. setup_shadow_beams: one beam per pair that can receive light (the point is in front
 //      of at least one face of the light and the light reaches above the point's horizon).
@@ -54,6 +55,8 @@
 #include <vector>
 
 namespace tv {
+
+class SceneBvh;
 
 // Fraction of the distance to the light's nearest vertex at which the near plane sits.
 // Smaller leaks less light at contacts with thin occluders, but widens the depth range
@@ -130,5 +133,16 @@ struct ShadowPolygons {
 // false always runs the full engine (for comparison).
 void shadow_beam_polygons(const ShadowInputs& in, const ShadowBeams& beams, const std::int64_t* hit_offsets,
                           const std::int64_t* hit_indices, bool subtract, ShadowPolygons& out);
+
+// The same polygons, each beam querying the scene BVH (built over in.triangles, same
+// coordinates) itself: no candidate lists in memory, and where the closed meshes are
+// counted (closed_windings), their far layers are left out by the query rather than after
+// it (about half of a shadowed beam's candidates under a closed occluder). The count then
+// reads the leaves along the beam's axis and the faces within twice the near distance
+// instead of the candidates (shadow_beams.cpp says why that suffices). Throws
+// std::invalid_argument naming a beam the BVH refuses, or for a BVH over another number
+// of triangles.
+void shadow_beam_polygons_traced(const ShadowInputs& in, const ShadowBeams& beams, const SceneBvh& bvh, bool subtract,
+                                 ShadowPolygons& out);
 
 }  // namespace tv

@@ -345,8 +345,15 @@ bool Vectorizer::ideal_sides(const Ring& r, const Point& a, const Point& b, std:
   // is moved onto the cut only within kMoveUnits (two lines that agree at their corners to
   // a unit drift apart along a short edge's lever; past that, the end is left alone).
   constexpr double kCollinearUnits = 16.0, kMoveUnits = 64.0;
-  const double unit = std::hypot(double(b.x - a.x), double(b.y - a.y));
-  auto near_cut = [&](const Point& x, double units) { return std::fabs(double(cross(a, b, x))) <= units * unit; };
+  // |b - a|, computed on first use: most calls cross no triangle edge and need none.
+  double unit = -1.0;
+  auto near_cut = [&](const Point& x, double units) {
+    if (unit < 0.0) {
+      const double dx = double(b.x - a.x), dy = double(b.y - a.y);
+      unit = std::sqrt(dx * dx + dy * dy);
+    }
+    return std::fabs(double(cross(a, b, x))) <= units * unit;
+  };
   const std::size_t n = r.size();
   bool touched = false;
   for (std::size_t i = 0; i < n; ++i) {

@@ -15,6 +15,7 @@
 #include <stdexcept>
 
 #include "core/scene_bvh.h"
+#include "torch/shadow_op.h"
 #include "torch/tensor_utils.h"
 
 namespace tvt {
@@ -136,6 +137,19 @@ struct SceneBvhClass : torch::CustomClassHolder {
     return t;
   }
 
+  // Stage 2 of the shadow beams with this tree (torch/shadow_op.h).
+  ShadowPolygonTensors shadow_beam_polygons(const at::Tensor& triangles, const at::Tensor& emitter,
+                                            const at::Tensor& points, const at::Tensor& normals,
+                                            const at::Tensor& own_face, const at::Tensor& beam_point,
+                                            const at::Tensor& beam_light, const at::Tensor& frame,
+                                            const at::Tensor& window, const at::Tensor& hull,
+                                            const at::Tensor& hull_size, const at::Tensor& near, const at::Tensor& far,
+                                            bool subtract, const std::optional<at::Tensor>& closed,
+                                            const std::optional<at::Tensor>& neighbors) {
+    return shadow_beam_polygons_traced(bvh, triangles, emitter, points, normals, own_face, beam_point, beam_light,
+                                       frame, window, hull, hull_size, near, far, subtract, closed, neighbors);
+  }
+
   std::int64_t num_triangles() { return bvh.num_triangles(); }
   std::int64_t num_nodes() { return std::int64_t(bvh.nodes().size()); }
   std::int64_t depth() { return bvh.depth(); }
@@ -159,6 +173,7 @@ TORCH_LIBRARY_FRAGMENT(torchvec, m) {
       .def("query", &tvt::SceneBvhClass::query)
       .def("nodes", &tvt::SceneBvhClass::nodes)
       .def("order", &tvt::SceneBvhClass::order)
+      .def("shadow_beam_polygons", &tvt::SceneBvhClass::shadow_beam_polygons)
       .def("num_triangles", &tvt::SceneBvhClass::num_triangles)
       .def("num_nodes", &tvt::SceneBvhClass::num_nodes)
       .def("depth", &tvt::SceneBvhClass::depth);

@@ -7,7 +7,9 @@
 
 #include <stdexcept>
 
+#include "core/scene_bvh.h"
 #include "core/shadow_beams.h"
+#include "torch/shadow_op.h"
 #include "torch/tensor_utils.h"
 
 namespace tvt {
@@ -65,13 +67,14 @@ shadow_beam_setup(
           vector_to_tensor(b.corners, {n, 4, 3}, at::kDouble)};
 }
 
-std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor> shadow_beam_polygons(
-    const at::Tensor& triangles, const at::Tensor& emitter, const at::Tensor& points, const at::Tensor& normals,
-    const at::Tensor& own_face, const at::Tensor& beam_point, const at::Tensor& beam_light, const at::Tensor& frame,
-    const at::Tensor& window, const at::Tensor& hull, const at::Tensor& hull_size, const at::Tensor& near,
-    const at::Tensor& hit_offsets, const at::Tensor& hit_indices, bool subtract, const c10::optional<at::Tensor>& closed,
-    const c10::optional<at::Tensor>& neighbors, const c10::optional<at::Tensor>& far) {
-  tv::ShadowInputs in = shadow_inputs(triangles, emitter, points, normals, own_face);
+namespace {
+
+// The beams of stage 1 and the optional tables, checked; `in` gains closed / neighbors.
+tv::ShadowBeams polygon_inputs(tv::ShadowInputs& in, const at::Tensor& beam_point, const at::Tensor& beam_light,
+                               const at::Tensor& frame, const at::Tensor& window, const at::Tensor& hull,
+                               const at::Tensor& hull_size, const at::Tensor& near,
+                               const c10::optional<at::Tensor>& closed, const c10::optional<at::Tensor>& neighbors,
+                               const c10::optional<at::Tensor>& far) {
   if (closed.has_value()) {
     check_cpu_contiguous(*closed, at::kLong, "closed");
     TORCH_CHECK_VALUE(closed->dim() == 1 && closed->size(0) == in.num_faces, "closed must have shape [", in.num_faces,
@@ -94,8 +97,6 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tenso
   check_cpu_contiguous(hull, at::kDouble, "hull");
   check_cpu_contiguous(hull_size, at::kLong, "hull_size");
   check_cpu_contiguous(near, at::kDouble, "near");
-  check_cpu_contiguous(hit_offsets, at::kLong, "hit_offsets");
-  check_cpu_contiguous(hit_indices, at::kLong, "hit_indices");
   const std::int64_t n = beam_point.numel();
   TORCH_CHECK_VALUE(beam_point.dim() == 1 && beam_light.sizes() == beam_point.sizes(), "beam_light must have shape [",
                     n, "]");
@@ -118,15 +119,6 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tenso
     for (std::int64_t b = 0; b < n; ++b)
       TORCH_CHECK_VALUE(hs[b] >= 3 && hs[b] <= tv::kMaxWindowHull, "hull_size must be in [3, ", tv::kMaxWindowHull, "]");
   }
-  TORCH_CHECK_VALUE(hit_offsets.dim() == 1 && hit_offsets.size(0) == n + 1, "hit_offsets must have shape [", n + 1,
-                    "]");
-  const std::int64_t* ho = hit_offsets.data_ptr<std::int64_t>();
-  const std::int64_t m = hit_indices.numel();
-  TORCH_CHECK_VALUE(ho[0] == 0 && ho[n] == m, "hit_offsets must start at 0 and end at len(hit_indices)");
-  for (std::int64_t b = 0; b < n; ++b) TORCH_CHECK_VALUE(ho[b] <= ho[b + 1], "hit_offsets must be non-decreasing");
-  const std::int64_t* hi = hit_indices.data_ptr<std::int64_t>();
-  for (std::int64_t k = 0; k < m; ++k)
-    TORCH_CHECK_VALUE(hi[k] >= 0 && hi[k] < in.num_faces, "hit_indices must index triangles");
   tv::ShadowBeams beams;
   const std::int64_t* bp = beam_point.data_ptr<std::int64_t>();
   const std::int64_t* bl = beam_light.data_ptr<std::int64_t>();
@@ -140,14 +132,65 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tenso
   beams.hull_size.assign(hull_size.data_ptr<std::int64_t>(), hull_size.data_ptr<std::int64_t>() + n);
   beams.near.assign(near.data_ptr<double>(), near.data_ptr<double>() + n);
   if (far.has_value()) beams.far.assign(far->data_ptr<double>(), far->data_ptr<double>() + n);
-  tv::ShadowPolygons out;
-  tv::shadow_beam_polygons(in, beams, ho, hi, subtract, out);
+  return beams;
+}
+
+ShadowPolygonTensors polygon_tensors(tv::ShadowPolygons& out) {
   const std::int64_t v = std::int64_t(out.directions.size() / 3), p = std::int64_t(out.beam.size());
   const std::int64_t q = std::int64_t(out.piece_beam.size());
-  return {vector_to_tensor(out.directions, {v, 3}, at::kDouble), vector_to_tensor(out.offsets, {p + 1}, at::kLong),
-          vector_to_tensor(out.beam, {p}, at::kLong),            vector_to_tensor(out.face, {p}, at::kLong),
-          vector_to_tensor(out.prov, {v, 7}, at::kLong),         vector_to_tensor(out.pieces, {q, 7}, at::kLong),
-          vector_to_tensor(out.piece_beam, {q}, at::kLong)};
+  return {adopt_as_tensor(std::move(out.directions), {v, 3}, at::kDouble),
+          adopt_as_tensor(std::move(out.offsets), {p + 1}, at::kLong),
+          adopt_as_tensor(std::move(out.beam), {p}, at::kLong),
+          adopt_as_tensor(std::move(out.face), {p}, at::kLong),
+          adopt_as_tensor(std::move(out.prov), {v, 7}, at::kLong),
+          adopt_as_tensor(std::move(out.pieces), {q, 7}, at::kLong),
+          adopt_as_tensor(std::move(out.piece_beam), {q}, at::kLong)};
+}
+
+}  // namespace
+
+ShadowPolygonTensors shadow_beam_polygons(
+    const at::Tensor& triangles, const at::Tensor& emitter, const at::Tensor& points, const at::Tensor& normals,
+    const at::Tensor& own_face, const at::Tensor& beam_point, const at::Tensor& beam_light, const at::Tensor& frame,
+    const at::Tensor& window, const at::Tensor& hull, const at::Tensor& hull_size, const at::Tensor& near,
+    const at::Tensor& hit_offsets, const at::Tensor& hit_indices, bool subtract, const c10::optional<at::Tensor>& closed,
+    const c10::optional<at::Tensor>& neighbors, const c10::optional<at::Tensor>& far) {
+  tv::ShadowInputs in = shadow_inputs(triangles, emitter, points, normals, own_face);
+  const tv::ShadowBeams beams =
+      polygon_inputs(in, beam_point, beam_light, frame, window, hull, hull_size, near, closed, neighbors, far);
+  const std::int64_t n = beams.count();
+  check_cpu_contiguous(hit_offsets, at::kLong, "hit_offsets");
+  check_cpu_contiguous(hit_indices, at::kLong, "hit_indices");
+  TORCH_CHECK_VALUE(hit_offsets.dim() == 1 && hit_offsets.size(0) == n + 1, "hit_offsets must have shape [", n + 1,
+                    "]");
+  const std::int64_t* ho = hit_offsets.data_ptr<std::int64_t>();
+  const std::int64_t m = hit_indices.numel();
+  TORCH_CHECK_VALUE(ho[0] == 0 && ho[n] == m, "hit_offsets must start at 0 and end at len(hit_indices)");
+  for (std::int64_t b = 0; b < n; ++b) TORCH_CHECK_VALUE(ho[b] <= ho[b + 1], "hit_offsets must be non-decreasing");
+  const std::int64_t* hi = hit_indices.data_ptr<std::int64_t>();
+  for (std::int64_t k = 0; k < m; ++k)
+    TORCH_CHECK_VALUE(hi[k] >= 0 && hi[k] < in.num_faces, "hit_indices must index triangles");
+  tv::ShadowPolygons out;
+  tv::shadow_beam_polygons(in, beams, ho, hi, subtract, out);
+  return polygon_tensors(out);
+}
+
+ShadowPolygonTensors shadow_beam_polygons_traced(
+    const tv::SceneBvh& bvh, const at::Tensor& triangles, const at::Tensor& emitter, const at::Tensor& points,
+    const at::Tensor& normals, const at::Tensor& own_face, const at::Tensor& beam_point, const at::Tensor& beam_light,
+    const at::Tensor& frame, const at::Tensor& window, const at::Tensor& hull, const at::Tensor& hull_size,
+    const at::Tensor& near, const at::Tensor& far, bool subtract, const c10::optional<at::Tensor>& closed,
+    const c10::optional<at::Tensor>& neighbors) {
+  tv::ShadowInputs in = shadow_inputs(triangles, emitter, points, normals, own_face);
+  const tv::ShadowBeams beams =
+      polygon_inputs(in, beam_point, beam_light, frame, window, hull, hull_size, near, closed, neighbors, far);
+  tv::ShadowPolygons out;
+  try {
+    tv::shadow_beam_polygons_traced(in, beams, bvh, subtract, out);
+  } catch (const std::invalid_argument& e) {
+    TORCH_CHECK_VALUE(false, e.what());
+  }
+  return polygon_tensors(out);
 }
 
 }  // namespace tvt
