@@ -13,7 +13,9 @@ Each case runs every occlusion path (``--modes``): ``depth`` (the full engine, d
 resolved), ``subtract`` (occluders' outlines cut out of the planar light),
 ``subtract+closed`` (also leaving out the closed cow's far layer) and
 ``subtract+closed+outline`` (cutting out only the occluders along the outline of their union,
-``torchvec.mesh_adjacency``: the renderer's default).
+``torchvec.mesh_adjacency``: the renderer's default, each beam querying the scene BVH itself)
+and ``outline-lists`` (the same, fed with one batched frustum query's candidate lists, as
+before the beams queried the tree: ``torchvec.shadow_beams._BEAMS_QUERY_THE_TREE``).
 
 For each case, path and thread count (OMP_NUM_THREADS=1 and 2, one subprocess each, since the
 OpenMP team size is fixed at start-up) it reports the best of ``--repeats`` runs: wall and
@@ -45,7 +47,8 @@ SPOT = ROOT / "torchvec" / "data" / "meshes" / "spot.obj"
 
 # visible_light_polygons keyword arguments of each occlusion path (closed: filled in per scene).
 MODES = {"depth": dict(subtract=False), "subtract": dict(subtract=True), "subtract+closed": dict(subtract=True, closed=True),
-         "subtract+closed+outline": dict(subtract=True, closed=True, neighbors=True)}
+         "subtract+closed+outline": dict(subtract=True, closed=True, neighbors=True),
+         "outline-lists": dict(subtract=True, closed=True, neighbors=True, lists=True)}
 
 
 def _parse_args(argv=None):
@@ -153,6 +156,7 @@ def _worker(args) -> dict:
         for _ in range(args.repeats):  # modes interleaved: a shared machine's noise hits them alike
             for mode in args.modes:
                 kw = dict(MODES[mode])
+                sb._BEAMS_QUERY_THE_TREE = not kw.pop("lists", False)
                 if kw.get("closed"):
                     kw["closed"] = closed
                 if kw.get("neighbors"):

@@ -159,9 +159,9 @@ def test_outline_of_a_crumpled_sheet_and_a_fan():
     assert float(((full > 1e-4) & (full < full.max() - 1e-4)).sum()) >= 50  # mostly penumbrae
 
 
-def test_outline_under_the_benchmark_cow(tmp_path):
-    # The benchmark's own distribution: ground points around and under the 23k-face cow,
-    # where most occluders are regular and the cow's outline crosses the lights.
+def cow_ground_points(tmp_path, seed, count=200):
+    """The benchmark's scene (its surface table) and ``count`` ground points around and
+    under the 23k-face cow, each with a ground face as its own face (coplanar with all)."""
     import sys
     from pathlib import Path
 
@@ -175,10 +175,17 @@ def test_outline_under_the_benchmark_cow(tmp_path):
     table = surface_table(torchvec.load_mitsuba(str(xml)))
     cow = table.triangles[table.object_index == 0].reshape(-1, 3)
     lo, hi = cow.amin(0), cow.amax(0)
-    rng = np.random.default_rng(11)
-    pts = torch.tensor(np.c_[rng.uniform(float(lo[0]) - 0.8, float(hi[0]) + 0.8, 200), np.full(200, float(lo[1])),
-                             rng.uniform(float(lo[2]) - 0.8, float(hi[2]) + 0.8, 200)], dtype=F64)
-    own = torch.full((200,), int((table.object_index == 1).nonzero()[0]))  # a ground face (coplanar with all)
+    rng = np.random.default_rng(seed)
+    pts = torch.tensor(np.c_[rng.uniform(float(lo[0]) - 0.8, float(hi[0]) + 0.8, count), np.full(count, float(lo[1])),
+                             rng.uniform(float(lo[2]) - 0.8, float(hi[2]) + 0.8, count)], dtype=F64)
+    own = torch.full((count,), int((table.object_index == 1).nonzero()[0]))
+    return table, pts, own
+
+
+def test_outline_under_the_benchmark_cow(tmp_path):
+    # The benchmark's own distribution, where most occluders are regular and the cow's
+    # outline crosses the lights.
+    table, pts, own = cow_ground_points(tmp_path, 11)
     bvh = SceneBVH(table.triangles)
     full, nrm = _light(table.triangles, table.emitter, pts, [0.0, 1.0, 0.0], own, bvh=bvh, closed=table.closed)
     outline, _ = _light(table.triangles, table.emitter, pts, nrm, own, bvh=bvh, closed=table.closed,

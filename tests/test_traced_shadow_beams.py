@@ -3,15 +3,12 @@ the default) against the op fed with candidate lists (``torchvec::shadow_beam_po
 the same light, though the first leaves the far layers of closed occluders out of the
 query and finds the closed meshes' windings along the beam's axis."""
 
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
 import torch
 
 import torchvec.shadow_beams as sb
-from test_occluder_outline import _light, _scene
+from test_occluder_outline import _light, _scene, cow_ground_points
 from test_shadow_beams import UP
 from torchvec import SceneBVH
 from torchvec.mesh_adjacency import face_neighbors
@@ -39,19 +36,7 @@ def test_traced_beams_see_the_light_of_candidate_lists(seed, monkeypatch):
 
 
 def test_traced_beams_under_the_benchmark_cow(tmp_path, monkeypatch):
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-    import torchvec
-    from bench_direct import write_scene
-    from torchvec.direct import surface_table
-
-    xml, _ = write_scene(tmp_path, 64, 1)
-    table = surface_table(torchvec.load_mitsuba(str(xml)))
-    cow = table.triangles[table.object_index == 0].reshape(-1, 3)
-    lo, hi = cow.amin(0), cow.amax(0)
-    rng = np.random.default_rng(12)
-    pts = torch.tensor(np.c_[rng.uniform(float(lo[0]) - 0.8, float(hi[0]) + 0.8, 200), np.full(200, float(lo[1])),
-                             rng.uniform(float(lo[2]) - 0.8, float(hi[2]) + 0.8, 200)], dtype=F64)
-    own = torch.full((200,), int((table.object_index == 1).nonzero()[0]))
+    table, pts, own = cow_ground_points(tmp_path, 12)
     kw = dict(closed=table.closed, neighbors=table.neighbors)
     traced, nrm = _light(table.triangles, table.emitter, pts, [0.0, 1.0, 0.0], own, **kw)
     monkeypatch.setattr(sb, "_BEAMS_QUERY_THE_TREE", False)

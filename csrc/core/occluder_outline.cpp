@@ -104,25 +104,28 @@ void CoverGrid::build(const std::vector<CoverTriangle>& cover, i64 x0, i64 y0, i
   const std::size_t total = std::size_t(cells_) * std::size_t(cells_);
   start_.assign(total + 1, 0);
   everywhere_.clear();
-  int cx0, cy0, cx1, cy1;
-  for (const CoverTriangle& t : cover) {
-    span(t, cx0, cy0, cx1, cy1);
-    if (i64(cx1 - cx0 + 1) * (cy1 - cy0 + 1) > kMaxSpan) continue;
-    for (int y = cy0; y <= cy1; ++y)
-      for (int x = cx0; x <= cx1; ++x) ++start_[std::size_t(y * cells_ + x) + 1];
+  // Each triangle's cell range, found once for both passes (four divisions each).
+  spans_.resize(cover.size());
+  for (std::size_t i = 0; i < cover.size(); ++i) {
+    Span& sp = spans_[i];
+    span(cover[i], sp.x0, sp.y0, sp.x1, sp.y1);
+    if (i64(sp.x1 - sp.x0 + 1) * (sp.y1 - sp.y0 + 1) > kMaxSpan) {
+      sp.x0 = -1;  // read by every query instead
+      everywhere_.push_back(std::int32_t(i));
+      continue;
+    }
+    for (int y = sp.y0; y <= sp.y1; ++y)
+      for (int x = sp.x0; x <= sp.x1; ++x) ++start_[std::size_t(y * cells_ + x) + 1];
   }
   for (std::size_t k = 0; k < total; ++k) start_[k + 1] += start_[k];
   items_.resize(std::size_t(start_[total]));
   std::vector<std::int32_t>& fill = fill_;
   fill.assign(start_.begin(), start_.end() - 1);
   for (std::size_t i = 0; i < cover.size(); ++i) {
-    span(cover[i], cx0, cy0, cx1, cy1);
-    if (i64(cx1 - cx0 + 1) * (cy1 - cy0 + 1) > kMaxSpan) {
-      everywhere_.push_back(std::int32_t(i));
-      continue;
-    }
-    for (int y = cy0; y <= cy1; ++y)
-      for (int x = cx0; x <= cx1; ++x) items_[std::size_t(fill[std::size_t(y * cells_ + x)]++)] = std::int32_t(i);
+    const Span& sp = spans_[i];
+    if (sp.x0 < 0) continue;
+    for (int y = sp.y0; y <= sp.y1; ++y)
+      for (int x = sp.x0; x <= sp.x1; ++x) items_[std::size_t(fill[std::size_t(y * cells_ + x)]++)] = std::int32_t(i);
   }
 }
 

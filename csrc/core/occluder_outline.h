@@ -89,6 +89,10 @@ class CoverGrid {
   int cells_ = 1;
   std::vector<std::int32_t> start_, items_;  // CSR: the triangles of cell k are items_[start_[k] .. start_[k + 1])
   std::vector<std::int32_t> everywhere_;     // triangles spanning so many cells that every query reads them
+  struct Span {
+    int x0, y0, x1, y1;  // cell range; x0 < 0: in everywhere_
+  };
+  std::vector<Span> spans_;                  // build's scratch
   std::vector<std::int32_t> fill_;           // build's scratch
 };
 

@@ -563,8 +563,32 @@ struct Tracer {
   const std::int64_t* cull_mesh = nullptr;  // [F]: in.closed, 0 for emitting faces (never left out)
 };
 
-// Per-thread scratch of run_beam's traced mode.
-struct TraceScratch {
+struct Piece {
+  std::int64_t face;
+  std::int64_t a[3], b[3];  // vertex j: corner a[j] if a[j] == b[j], else near crossing on edge a[j] -> b[j]
+  bool whole() const { return a[0] == b[0] && a[1] == b[1] && a[2] == b[2]; }
+};
+
+// Per-thread scratch of run_beam (a member each, not thread_local: in a shared library
+// every use of a thread_local is a call, and the candidate loop's lambda made thousands
+// per beam).
+struct BeamScratch {
+  std::vector<double> tri;
+  std::vector<std::int64_t> labels;
+  std::vector<Piece> pieces;
+  std::vector<std::int32_t> out_id;
+  std::vector<std::int64_t> order;
+  std::vector<double> rel;  // [n][3][3] piece vertices relative to the point
+  std::vector<std::int64_t> missed;
+  std::vector<ClosedWinding> windings;
+  std::vector<signed char> role;
+  OccluderOutline outline;
+  std::vector<unsigned char> cuts;  // per piece: cut edges of a regular occluder, else 0
+  std::vector<char> whole_occluder;
+  std::vector<std::int64_t> face;
+  std::vector<std::pair<double, std::int64_t>> keyed;
+  CoverGrid cover_grid;
+  // Traced mode.
   SceneBvhScratch bvh;
   std::vector<std::int64_t> hits, near_faces, ray_faces;
 };
@@ -573,11 +597,6 @@ struct TraceScratch {
 // along a beam's axis: far above the rounding of the count's own near-miss tests (1e-9).
 constexpr double kAxisLeafMargin = 1e-7;
 
-struct Piece {
-  std::int64_t face;
-  std::int64_t a[3], b[3];  // vertex j: corner a[j] if a[j] == b[j], else near crossing on edge a[j] -> b[j]
-  bool whole() const { return a[0] == b[0] && a[1] == b[1] && a[2] == b[2]; }
-};
 
 // What one beam hands to the concatenation (piece ids local to the beam).
 struct BeamResult {
@@ -589,14 +608,14 @@ struct BeamResult {
 // One beam: candidates -> pieces -> engine -> light polygons.
 // hits / num_hits: the beam's candidates, or (tracer.bvh set) found here.
 void run_beam(const ShadowInputs& in, const ShadowBeams& beams, std::int64_t bi, const std::int64_t* hits,
-              std::int64_t num_hits, bool subtract, const LightPlanes& planes, const Tracer& tracer, TraceScratch& ts,
+              std::int64_t num_hits, bool subtract, const LightPlanes& planes, const Tracer& tracer, BeamScratch& ts,
               Vectorizer& engine, BeamResult& res) {
-  thread_local std::vector<double> tri;
-  thread_local std::vector<std::int64_t> labels;
-  thread_local std::vector<Piece> pieces;
-  thread_local std::vector<std::int32_t> out_id;
-  thread_local std::vector<std::int64_t> order;
-  thread_local std::vector<double> rel;  // [n][3][3] piece vertices relative to the point
+  std::vector<double>& tri = ts.tri;
+  std::vector<std::int64_t>& labels = ts.labels;
+  std::vector<Piece>& pieces = ts.pieces;
+  std::vector<std::int32_t>& out_id = ts.out_id;
+  std::vector<std::int64_t>& order = ts.order;
+  std::vector<double>& rel = ts.rel;
   tri.clear(), labels.clear(), pieces.clear(), rel.clear();
   const std::int64_t s = beams.point[bi], l = beams.light[bi];
   const double* p = in.points + 3 * s;
@@ -612,7 +631,7 @@ void run_beam(const ShadowInputs& in, const ShadowBeams& beams, std::int64_t bi,
   const int k = int(beams.hull_size[bi]);
 
   // Whole faces whose projection misses the window (occluder_outline: harmless partners).
-  thread_local std::vector<std::int64_t> missed;
+  std::vector<std::int64_t>& missed = ts.missed;
   missed.clear();
   // False when the piece misses the window.
   auto add_piece = [&](const Piece& pc, const double (*d)[3], std::int64_t label) -> bool {
@@ -653,7 +672,7 @@ void run_beam(const ShadowInputs& in, const ShadowBeams& beams, std::int64_t bi,
   // them: then every ray that meets one enters it through a face seen from the front, and
   // the faces seen from behind can be left out (they are the farther layer, where the
   // beam is wider: more faces). Only where subtraction may run (planar light).
-  thread_local std::vector<ClosedWinding> windings;
+  std::vector<ClosedWinding>& windings = ts.windings;
   windings.clear();
   DropRule rule;
   bool counted = false;  // the closed meshes were counted: `rule` may leave out far layers
@@ -777,17 +796,17 @@ void run_beam(const ShadowInputs& in, const ShadowBeams& beams, std::int64_t bi,
   }
   std::int64_t n = std::int64_t(labels.size());
   if (n == 0) return;
-  thread_local std::vector<signed char> role;
+  std::vector<signed char>& role = ts.role;
   const bool subtracting = subtract && planar_light_roles(labels, rel, role);
   // With `neighbors`, the regular occluders are not cut out but cut along their cut edges
   // only, and what is left of the light is point-tested against them (occluder_outline.h).
-  thread_local OccluderOutline outline;
-  thread_local std::vector<unsigned char> cuts;  // per piece: cut edges of a regular occluder, else 0
+  OccluderOutline& outline = ts.outline;
+  std::vector<unsigned char>& cuts = ts.cuts;
   const bool outlined = subtracting && in.neighbors;
   cuts.clear();
   if (outlined) {
-    thread_local std::vector<char> whole_occluder;
-    thread_local std::vector<std::int64_t> face;
+    std::vector<char>& whole_occluder = ts.whole_occluder;
+    std::vector<std::int64_t>& face = ts.face;
     whole_occluder.resize(std::size_t(n));
     face.resize(std::size_t(n));
     for (std::int64_t i = 0; i < n; ++i) {
@@ -830,7 +849,7 @@ void run_beam(const ShadowInputs& in, const ShadowBeams& beams, std::int64_t bi,
   // subtraction empties a wholly shadowed light sooner (10.2 s -> 7.6 s for the beams of
   // a 128^2 cow render without `neighbors`).
   auto nearest = [&](std::int64_t i) { return std::min({tri[9 * i + 2], tri[9 * i + 5], tri[9 * i + 8]}); };
-  thread_local std::vector<std::pair<double, std::int64_t>> keyed;
+  std::vector<std::pair<double, std::int64_t>>& keyed = ts.keyed;
   keyed.resize(std::size_t(n));
   for (std::int64_t i = 0; i < n; ++i) keyed[std::size_t(i)] = {nearest(i), i};
   std::sort(keyed.begin(), keyed.end());
@@ -890,7 +909,7 @@ void run_beam(const ShadowInputs& in, const ShadowBeams& beams, std::int64_t bi,
     if (lr.type == kPenetration) row[1] = piece_id(lr.a), row[2] = piece_id(lr.b);
     if (lr.type == kWindowEdge) row[2] = -1;
   };
-  thread_local CoverGrid cover_grid;
+  CoverGrid& cover_grid = ts.cover_grid;
   const bool point_test = outlined && !outline.cover.empty();
   // A few pieces of light left read the cover triangles' boxes in turn; more get a grid.
   constexpr std::int64_t kGridFromPieces = 6;
@@ -979,7 +998,7 @@ void run_beams(const ShadowInputs& in, const ShadowBeams& beams, const std::int6
 #endif
   {
     Vectorizer engine;  // one engine (and its scratch) per thread
-    TraceScratch ts;
+    BeamScratch ts;
 #ifdef TORCHVEC_WITH_OPENMP
 #pragma omp for schedule(dynamic, 8)
 #endif

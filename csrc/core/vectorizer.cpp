@@ -996,7 +996,8 @@ bool Vectorizer::cut_along(std::int64_t t64, int e) {
       if (ca <= 0 && cb <= 0) {
         apart = true;
       } else {
-        const double reach = kGrazeUnits * std::hypot(double(h1.x - h0.x), double(h1.y - h0.y));
+        const double dx = double(h1.x - h0.x), dy = double(h1.y - h0.y);
+        const double reach = kGrazeUnits * std::sqrt(dx * dx + dy * dy);  // hypot's care for overflow is not needed
         apart = double(ca) <= reach && double(cb) <= reach;
       }
     }
