@@ -374,7 +374,9 @@ struct LightPlanes {
   std::vector<double> plane;          // [L][4]: unit normal n and offset c, n.x = c on the plane
   std::vector<signed char> mesh_side; // [M + 1][L]: +1 / -1 when mesh m lies wholly on that side, else 0
   std::int64_t lights = 0;
+  std::vector<std::int64_t> meshes_on;  // [L][2]: how many meshes lie wholly on side -1 / +1
   int side_of(std::int64_t mesh, std::int64_t light) const { return mesh_side[std::size_t(mesh * lights + light)]; }
+  std::int64_t count_on(std::int64_t light, int side) const { return meshes_on[std::size_t(2 * light + (side > 0))]; }
 };
 
 LightPlanes light_planes(const ShadowInputs& in, const std::vector<std::vector<std::int64_t>>& by_light) {
@@ -432,7 +434,24 @@ LightPlanes light_planes(const ShadowInputs& in, const std::vector<std::vector<s
     const double t = tol[c % std::size_t(lp.lights)];
     lp.mesh_side[c] = lo[c] > t ? 1 : (hi[c] < -t ? -1 : 0);
   }
+  lp.meshes_on.assign(std::size_t(2 * lp.lights), 0);
+  for (std::int64_t m = 1; m <= meshes; ++m)
+    for (std::int64_t l = 0; l < lp.lights; ++l)
+      if (const int side = lp.side_of(m, l)) ++lp.meshes_on[std::size_t(2 * l + (side > 0))];
   return lp;
+}
+
+// Whether some of the beam's 4 corner directions (window_dirs) leaves the point's own face
+// (of a closed mesh) on its inner side or along it: a ray there enters the mesh at once.
+bool below_own_face(const ShadowInputs& in, std::int64_t own, const double* window_dirs) {
+  const double* v = in.triangles + 9 * own;
+  double e1[3], e2[3], n[3];
+  sub3(v + 3, v, e1);
+  sub3(v + 6, v, e2);
+  cross3(e1, e2, n);
+  bool below = false;
+  for (int k = 0; k < 4; ++k) below |= !(dot3(n, window_dirs + 3 * k) * (in.closed[own] > 0 ? 1.0 : -1.0) > 0.0);
+  return below;
 }
 
 // Per closed mesh in a beam: whether the point is certainly outside it.
@@ -473,15 +492,7 @@ void closed_windings(const ShadowInputs& in, const LightPlanes& planes, std::int
     out.push_back(ClosedWinding{m, 0, false, false});
     return out.back();
   };
-  if (own >= 0 && in.closed[own] != 0) {
-    const double* v = in.triangles + 9 * own;
-    double e1[3], e2[3], n[3];
-    sub3(v + 3, v, e1);
-    sub3(v + 6, v, e2);
-    cross3(e1, e2, n);
-    ClosedWinding& w = entry(std::llabs(in.closed[own]));
-    for (int k = 0; k < 4; ++k) w.ambiguous |= !(dot3(n, window_dirs + 3 * k) * (in.closed[own] > 0 ? 1.0 : -1.0) > 0.0);
-  }
+  if (own >= 0 && in.closed[own] != 0) entry(std::llabs(in.closed[own])).ambiguous |= below_own_face(in, own, window_dirs);
   auto counted = [&](std::int64_t f) -> ClosedWinding* {  // nullptr: not a face of a mesh being counted
     if (f == own || in.closed[f] == 0 || in.emitter[f] >= 0) return nullptr;
     const std::int64_t m = std::llabs(in.closed[f]);
@@ -718,7 +729,12 @@ void run_beam(const ShadowInputs& in, const ShadowBeams& beams, std::int64_t bi,
     // would be missed. A beam's axis points into the light's hull, but a cube-face beam's
     // (split_beams) need not point at the light at all.
     const double t_light = -h / dot3(&planes.plane[4 * l], a);
-    if (point_side != 0 && t_light > 0.0 && t_light <= beams.far[bi]) {
+    // A point on a closed mesh whose own face sees below the window keeps that mesh's far
+    // layer (closed_windings); when no other mesh could lose one, there is nothing to count.
+    const std::int64_t own_mesh = own >= 0 ? std::llabs(in.closed[own]) : 0;
+    const bool nothing_to_drop = tracer.bvh && own_mesh != 0 && planes.side_of(own_mesh, l) == point_side &&
+                                 planes.count_on(l, point_side) == 1 && below_own_face(in, own, window_dirs);
+    if (point_side != 0 && t_light > 0.0 && t_light <= beams.far[bi] && !nothing_to_drop) {
       counted = true;
       rule = DropRule{&planes, l, point_side, &windings};
       if (tracer.bvh) {
