@@ -9,7 +9,7 @@ import torch
 
 from test_shadow_beams import quad
 from torchvec.direct import _own_normal_irradiance
-from torchvec.shading import polygon_irradiance, shading_frame
+from torchvec.shading import polygon_irradiance, shading_frame, vector_irradiance
 from torchvec.shadow_beams import visible_light_polygons
 
 F64 = torch.float64
@@ -36,11 +36,11 @@ def test_member_normal_matches_lambert_in_its_own_frame():
     points = torch.tensor([[0.0, 0.0, 0.0], [0.3, -0.2, 0.1]], dtype=F64)
     lp, frame, local, vpoint = _group_light(points)
     emitted = torch.tensor([[1.0, 2.0, 3.0]], dtype=F64).expand(len(lp), 3)
-    form_z = -polygon_irradiance(local, lp.offsets)
+    vector = -vector_irradiance(local, lp.offsets)
     normals = _tilted([0.0, 10.0, 25.0, 5.0], [0.0, 40.0, 200.0, 300.0])
     group = torch.tensor([0, 0, 1, 1])
     fallback = torch.full((4, 3), -1.0, dtype=F64)
-    got = _own_normal_irradiance(local, lp, vpoint, form_z, emitted, frame, normals, group, fallback)
+    got = _own_normal_irradiance(local, lp, vpoint, vector, emitted, frame, normals, group, fallback)
     # Exact: Lambert's formula in each member's own frame, for its group's polygons.
     for m in range(4):
         own = lp.point == group[m]
@@ -60,7 +60,7 @@ def test_member_tilted_past_the_light_keeps_the_group_value():
     tilt = math.degrees(math.asin(lowest))
     normals = _tilted([tilt - 1.0, tilt + 1.0, 120.0], [0.0, 0.0, 0.0])
     fallback = torch.full((3, 3), 7.0, dtype=F64)
-    got = _own_normal_irradiance(local, lp, vpoint, -polygon_irradiance(local, lp.offsets),
+    got = _own_normal_irradiance(local, lp, vpoint, -vector_irradiance(local, lp.offsets),
                                  torch.ones(len(lp), 3, dtype=F64), frame, normals, torch.zeros(3, dtype=torch.int64),
                                  fallback)
     assert (got[0] != 7.0).all() and (got[1:] == 7.0).all()
@@ -74,8 +74,8 @@ def test_gradcheck_through_directions_and_normals():
     emitted = torch.tensor([[0.5, 1.0, 2.0]], dtype=F64).expand(len(lp), 3)
 
     def f(loc, nrm):
-        form_z = -polygon_irradiance(loc, lp.offsets)
+        vector = -vector_irradiance(loc, lp.offsets)
         fallback = torch.zeros(2, 3, dtype=F64)
-        return _own_normal_irradiance(loc, lp, vpoint, form_z, emitted, frame, nrm, torch.zeros(2, dtype=torch.int64), fallback)
+        return _own_normal_irradiance(loc, lp, vpoint, vector, emitted, frame, nrm, torch.zeros(2, dtype=torch.int64), fallback)
 
     assert torch.autograd.gradcheck(f, (local, normals))

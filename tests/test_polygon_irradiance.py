@@ -35,6 +35,7 @@ def _import_shading():
 shading = _import_shading()
 polygon_irradiance = shading.polygon_irradiance
 clip_polygon_to_horizon = shading.clip_polygon_to_horizon
+vector_irradiance = shading.vector_irradiance
 
 F64 = torch.float64
 
@@ -342,3 +343,48 @@ def test_clipped_straddling_polygon():
     expected = torch.tensor([[-1.0, 1.0, 0.0], [-1.0, 1.0, 1.0], [1.0, 1.0, 1.0],
                              [1.0, 1.0, 0.0]], dtype=F64)
     torch.testing.assert_close(out, expected)
+
+
+# ---------------------------------------------------------------------------------------
+# The vector form factor
+# ---------------------------------------------------------------------------------------
+
+
+def _upper_polygons(seed, counts=(3, 5, 4, 6)):
+    g = torch.Generator().manual_seed(seed)
+    v = torch.randn(sum(counts), 3, generator=g, dtype=F64)
+    v[:, :2] *= 0.4
+    v[:, 2] = v[:, 2].abs() + 0.5
+    return v, torch.tensor(np.cumsum([0, *counts]))
+
+
+def test_vector_irradiance_is_the_form_factor_about_any_normal():
+    # Lambert's formula is linear in the normal: E about a unit normal n (every vertex above
+    # its horizon) is n . F. Here E comes from polygon_irradiance in a frame whose +z is n.
+    v, offsets = _upper_polygons(5)
+    f = vector_irradiance(v, offsets)
+    assert torch.allclose(f[:, 2], polygon_irradiance(v, offsets, clip=False), rtol=0, atol=1e-15)
+    for tilt in ([0.2, -0.1, 1.0], [-0.3, 0.25, 1.0], [0.0, 0.4, 1.0]):
+        n = torch.nn.functional.normalize(torch.tensor(tilt, dtype=F64), dim=0)
+        x = torch.nn.functional.normalize(torch.linalg.cross(torch.tensor([0.0, 1.0, 0.0], dtype=F64), n), dim=0)
+        rows = torch.stack([x, torch.linalg.cross(n, x), n])  # a right-handed frame with +z = n
+        local = v @ rows.T
+        assert bool((local[:, 2] > 0).all())
+        torch.testing.assert_close(f @ n, polygon_irradiance(local, offsets, clip=False), rtol=1e-12, atol=1e-14)
+
+
+def test_vector_irradiance_gradients():
+    v, offsets = _upper_polygons(8)
+    v.requires_grad_(True)
+    assert torch.autograd.gradcheck(lambda x: vector_irradiance(x, offsets), (v,))
+    # Edges of 0.05 rad and 1e-4 rad (the series branches), and second derivatives.
+    base = torch.tensor([[0.3, 0.1, 1.0], [0.35, 0.1, 1.0], [0.35, 0.1001, 1.0],
+                         [0.0, 0.5, 1.0], [-0.4, -0.2, 0.5]], dtype=F64, requires_grad=True)
+    offs = torch.tensor([0, 5])
+    assert torch.autograd.gradcheck(lambda x: vector_irradiance(x, offs), (base,))
+    assert torch.autograd.gradgradcheck(lambda x: vector_irradiance(x, offs), (base,))
+
+
+def test_vector_irradiance_wants_ragged_input():
+    with pytest.raises(ValueError, match="offsets"):
+        vector_irradiance(torch.ones(2, 3, 3, dtype=F64), None)

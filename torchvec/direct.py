@@ -58,7 +58,14 @@ from .pixel_groups import (
     shading_centroids,
 )
 from .projection import project_scene
-from .shading import ggx_specular_integral, polygon_irradiance, roughness_from_alpha, shading_frame
+from .shading import (
+    clip_polygon_to_horizon,
+    ggx_specular_integral,
+    polygon_irradiance,
+    roughness_from_alpha,
+    shading_frame,
+    vector_irradiance,
+)
 from .subpixel import Refinement, curved_pixels, split_into_cells
 
 __all__ = ["MAX_GROUPS", "SurfaceTable", "render_direct", "shade_members", "surface_table"]
@@ -229,12 +236,18 @@ def shade_members(
     diffuse = (kind == DIFFUSE).nonzero().squeeze(1)
     if diffuse.numel():
         # Counter-clockwise seen from the point: the signed form factor is negative.
-        form = -polygon_irradiance(local, light.offsets)  # [P]
+        if member_normals is None:
+            form, vector = -polygon_irradiance(local, light.offsets), None  # [P]
+        else:
+            # All three components in one pass (the z one is the form factor).
+            clipped, clipped_offsets = clip_polygon_to_horizon(local, light.offsets)
+            vector = -vector_irradiance(clipped, clipped_offsets)  # [P, 3] in each group's frame
+            form = vector[:, 2]
         irradiance = torch.zeros(num_groups, 3, dtype=torch.float64).index_add(0, light.point, form.unsqueeze(1) * emitted)
         mf, mg = member_face[diffuse], member_group[diffuse]
         member_irradiance = irradiance[mg]
         if member_normals is not None:
-            member_irradiance = _own_normal_irradiance(local, light, vert_point, form, emitted, frame,
+            member_irradiance = _own_normal_irradiance(local, light, vert_point, vector, emitted, frame,
                                                        member_normals[diffuse], mg, member_irradiance)
         out = out.index_add(0, diffuse, table.albedo[mf] * member_irradiance)
 
@@ -264,18 +277,13 @@ def shade_members(
     return out
 
 
-def _own_normal_irradiance(local, light, vert_point, form_z, emitted, frame, normals, group, fallback):
+def _own_normal_irradiance(local, light, vert_point, vector, emitted, frame, normals, group, fallback):
     """Irradiance ``[M, 3]`` of members with unit normals ``normals [M, 3]`` (world) from
     their groups' light polygons (``local``: vertex directions in each group's frame, of
-    group ``vert_point``),
-    ``n . F`` where every light vertex is above the member's horizon, else ``fallback``
-    (see :func:`shade_members`)."""
+    group ``vert_point``; ``vector``: their vector form factors ``[P, 3]``, z = the form
+    factor), ``n . F`` where every light vertex is above the member's horizon, else
+    ``fallback`` (see :func:`shade_members`)."""
     num_groups = frame.shape[0]
-    # The other two components of F: Lambert's formula with the axes turned (a cyclic
-    # permutation keeps cross products), unclipped (already clipped to the group's horizon).
-    fx = -polygon_irradiance(local[:, [1, 2, 0]], light.offsets, clip=False)
-    fy = -polygon_irradiance(local[:, [2, 0, 1]], light.offsets, clip=False)
-    vector = torch.stack([fx, fy, form_z], 1)  # [P, 3] in the group's frame
     per_group = torch.zeros(num_groups, 3, 3, dtype=torch.float64).index_add(
         0, light.point, vector.unsqueeze(2) * emitted.unsqueeze(1))  # [G, axis, colour]
     n_local = torch.einsum("mij,mj->mi", frame[group], normals)

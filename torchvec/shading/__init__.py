@@ -16,11 +16,12 @@ from .ltc import (
     roughness_from_alpha,
     shading_frame,
 )
-from .polygon_irradiance import clip_polygon_to_horizon, polygon_irradiance
+from .polygon_irradiance import clip_polygon_to_horizon, polygon_irradiance, vector_irradiance
 
 __all__ = [
     "clip_polygon_to_horizon",
     "polygon_irradiance",
+    "vector_irradiance",
     "ltc_matrix",
     "ltc_magnitude",
     "ltc_fresnel",

@@ -21,7 +21,7 @@ import math
 
 import torch
 
-__all__ = ["clip_polygon_to_horizon", "polygon_irradiance"]
+__all__ = ["clip_polygon_to_horizon", "polygon_irradiance", "vector_irradiance"]
 
 _INV_TWO_PI = 1.0 / (2.0 * math.pi)
 
@@ -215,6 +215,78 @@ class _PolygonIrradiance(torch.autograd.Function):
         # Vertex j is the start of edge j and the end of the edge that ends at nxt == j.
         grad = (gv * dfa).index_add(0, nxt, gv * dfb)
         return grad, None
+
+
+def _vector_edge_terms(a: torch.Tensor, b: torch.Tensor):
+    """Edge vectors v(a, b) = (â × b̂) · θ/sin θ ``[E, 3]`` and what their gradient needs:
+    :func:`_edge_terms` for every axis at once (its f is v_z)."""
+    tiny = torch.finfo(a.dtype).tiny
+    la = torch.linalg.vector_norm(a, dim=1, keepdim=True).clamp_min(tiny ** 0.25)
+    lb = torch.linalg.vector_norm(b, dim=1, keepdim=True).clamp_min(tiny ** 0.25)
+    ua, ub = a / la, b / lb
+    c = torch.cross(ua, ub, dim=1)
+    sin = torch.linalg.vector_norm(c, dim=1)
+    cos = (ua * ub).sum(dim=1)
+    theta = torch.atan2(sin, cos)
+    sin_safe = sin.clamp_min(tiny ** (1.0 / 3.0))
+    t2 = theta * theta
+    g = torch.where(theta < _G_SERIES_BELOW, 1.0 + t2 * (1.0 / 6.0 + t2 * (7.0 / 360.0)), theta / sin_safe)
+    return c * g.unsqueeze(1), (la, lb, ua, ub, c, sin, cos, theta, sin_safe, t2, g)
+
+
+class _VectorIrradiance(torch.autograd.Function):
+    """The vector form factor of already-clipped ragged polygons, with the analytic vertex
+    gradient: _PolygonIrradiance's, with the upstream gradient G (a vector per polygon)
+    in place of ẑ. For f_e = (c·e) g, ∂f_e/∂a = (1/|a|) [g (b̂ × e) − (c·e)(k (c × â) + g â)]
+    is linear in e, so Σ_e G_e ∂f_e/∂a is that expression with e = G (and likewise for b)."""
+
+    @staticmethod
+    def forward(ctx, vertices, offsets):
+        num_polygons = offsets.shape[0] - 1
+        out = vertices.new_zeros(num_polygons, 3)
+        ctx.save_for_backward(vertices, offsets)
+        if vertices.shape[0] == 0:
+            return out
+        poly, nxt = _polygon_index(offsets, vertices.shape[0])
+        v, _ = _vector_edge_terms(vertices, vertices[nxt])
+        return out.index_add_(0, poly, v) * _INV_TWO_PI
+
+    @staticmethod
+    def backward(ctx, grad_out):
+        vertices, offsets = ctx.saved_tensors
+        if not ctx.needs_input_grad[0]:
+            return None, None
+        if vertices.shape[0] == 0:
+            return torch.zeros_like(vertices), None
+        poly, nxt = _polygon_index(offsets, vertices.shape[0])
+        _, (la, lb, ua, ub, c, sin, cos, theta, sin_safe, t2, g) = _vector_edge_terms(vertices, vertices[nxt])
+        k_series = 1.0 / 3.0 + t2 * (2.0 / 15.0 + t2 * (2.0 / 63.0 + t2 * (4.0 / 675.0)))
+        k_closed = (sin - theta * cos) / sin_safe ** 3
+        k = torch.where(theta < _K_SERIES_BELOW, k_series, k_closed).unsqueeze(1)
+        e = (grad_out * _INV_TWO_PI)[poly]  # [E, 3]: each edge's upstream gradient
+        ce, g1 = (c * e).sum(1, keepdim=True), g.unsqueeze(1)
+        dfa = (g1 * torch.cross(ub, e, dim=1) - ce * (k * torch.cross(c, ua, dim=1) + g1 * ua)) / la
+        dfb = (g1 * torch.cross(e, ua, dim=1) + ce * (k * torch.cross(c, ub, dim=1) - g1 * ub)) / lb
+        # Vertex j is the start of edge j and the end of the edge that ends at nxt == j.
+        return dfa.index_add(0, nxt, dfb), None
+
+
+def vector_irradiance(vertices: torch.Tensor, offsets: torch.Tensor) -> torch.Tensor:
+    """Vector form factor ``[P, 3]`` of ragged spherical polygons already clipped to the
+    horizon: F = (1/2π) Σ_j θ_j normalize(q_j × q_{j+1}), whose z component is
+    :func:`polygon_irradiance` with ``clip=False``. Lambert's formula is linear in the
+    normal, so ``n · F`` is the form factor for any unit normal n above which the whole
+    polygon lies (torchvec.direct shades faceted pixels this way); one pass gives all three
+    components, value and gradient (same sign convention as polygon_irradiance).
+
+    Args:
+        vertices: flat ``[V, 3]`` directions (any non-zero length), local frame.
+        offsets: ``[P + 1]`` int64 polygon boundaries.
+    """
+    flat, offs, layout = _as_ragged(vertices, offsets)
+    if layout != "ragged":
+        raise ValueError("vector_irradiance takes flat [V, 3] vertices with offsets")
+    return _VectorIrradiance.apply(flat, offs)
 
 
 def polygon_irradiance(vertices: torch.Tensor, offsets: torch.Tensor | None = None,
