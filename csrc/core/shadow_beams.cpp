@@ -754,12 +754,12 @@ void run_beam(const ShadowInputs& in, const ShadowBeams& beams, std::int64_t bi,
     }
   }
   if (tracer.bvh) {
-    // With closed meshes, no near plane in the query: the count above and the near-plane
-    // clipping below must see the faces of a closed mesh nearer than the near plane.
+    // The beam's own near plane: the count above ran its own queries (candidate lists
+    // have none with closed meshes, for the count's sake).
     BehindCull behind;
     behind.mesh = tracer.cull_mesh, behind.drops = drops_mesh, behind.context = &rule;
     ts.hits.clear();
-    if (!query(in.closed ? 0.0 : near, beams.far[bi], counted ? &behind : nullptr, ts.hits)) return;
+    if (!query(near, beams.far[bi], counted ? &behind : nullptr, ts.hits)) return;
     hits = ts.hits.data();
     num_hits = std::int64_t(ts.hits.size());
   }

@@ -145,17 +145,9 @@ def clip_polygon_to_horizon(vertices: torch.Tensor, offsets: torch.Tensor | None
     return out, out_offsets
 
 
-def _edge_terms(a: torch.Tensor, b: torch.Tensor, with_grad: bool):
-    """Edge integral f(a, b) = (â × b̂)_z · θ/sin θ, and optionally df/da, df/db.
-
-    Derivation (with â = a/|a|, c = â × b̂, sin θ = |c|, θ = atan2(|c|, â·b̂)):
-        g(θ) = θ/sin θ, k(θ) = g'(θ)/sin θ, ∂θ/∂a = −(c × â)/(|a| sin θ)
-        ∂f/∂a = (1/|a|) [ g (b̂ × ẑ) − c_z (k (c × â) + g â) ]
-        ∂f/∂b = (1/|b|) [ g (ẑ × â) + c_z (k (c × b̂) − g b̂) ]
-    Both are orthogonal to their vertex (f is scale invariant) and bounded as θ → 0
-    (k → 1/3). As θ → π the edge's great circle is undefined and g, k blow up; sin θ is
-    floored so the result stays finite (an exactly antipodal pair has c = 0 and gives 0).
-    """
+def _edge_geometry(a: torch.Tensor, b: torch.Tensor):
+    """Per edge a -> b: |a|, |b|, â, b̂, c = â × b̂, sin θ = |c|, cos θ, θ, the floored sin θ,
+    θ² and g(θ) = θ/sin θ (series near 0)."""
     tiny = torch.finfo(a.dtype).tiny
     la = torch.linalg.vector_norm(a, dim=1, keepdim=True).clamp_min(tiny ** 0.25)
     lb = torch.linalg.vector_norm(b, dim=1, keepdim=True).clamp_min(tiny ** 0.25)
@@ -169,12 +161,32 @@ def _edge_terms(a: torch.Tensor, b: torch.Tensor, with_grad: bool):
     t2 = theta * theta
     g = torch.where(theta < _G_SERIES_BELOW, 1.0 + t2 * (1.0 / 6.0 + t2 * (7.0 / 360.0)),
                     theta / sin_safe)
+    return la, lb, ua, ub, c, sin, cos, theta, sin_safe, t2, g
+
+
+def _k_of_theta(sin, cos, theta, sin_safe, t2):
+    """k(θ) = g'(θ) / sin θ, by its series below _K_SERIES_BELOW (the closed form cancels)."""
+    k_series = 1.0 / 3.0 + t2 * (2.0 / 15.0 + t2 * (2.0 / 63.0 + t2 * (4.0 / 675.0)))
+    k_closed = (sin - theta * cos) / sin_safe ** 3
+    return torch.where(theta < _K_SERIES_BELOW, k_series, k_closed)
+
+
+def _edge_terms(a: torch.Tensor, b: torch.Tensor, with_grad: bool):
+    """Edge integral f(a, b) = (â × b̂)_z · θ/sin θ, and optionally df/da, df/db.
+
+    Derivation (with â = a/|a|, c = â × b̂, sin θ = |c|, θ = atan2(|c|, â·b̂)):
+        g(θ) = θ/sin θ, k(θ) = g'(θ)/sin θ, ∂θ/∂a = −(c × â)/(|a| sin θ)
+        ∂f/∂a = (1/|a|) [ g (b̂ × ẑ) − c_z (k (c × â) + g â) ]
+        ∂f/∂b = (1/|b|) [ g (ẑ × â) + c_z (k (c × b̂) − g b̂) ]
+    Both are orthogonal to their vertex (f is scale invariant) and bounded as θ → 0
+    (k → 1/3). As θ → π the edge's great circle is undefined and g, k blow up; sin θ is
+    floored so the result stays finite (an exactly antipodal pair has c = 0 and gives 0).
+    """
+    la, lb, ua, ub, c, sin, cos, theta, sin_safe, t2, g = _edge_geometry(a, b)
     f = c[:, 2] * g
     if not with_grad:
         return f, None, None
-    k_series = 1.0 / 3.0 + t2 * (2.0 / 15.0 + t2 * (2.0 / 63.0 + t2 * (4.0 / 675.0)))
-    k_closed = (sin - theta * cos) / sin_safe ** 3
-    k = torch.where(theta < _K_SERIES_BELOW, k_series, k_closed)
+    k = _k_of_theta(sin, cos, theta, sin_safe, t2)
     zeros = torch.zeros_like(ua[:, 0])
     b_cross_z = torch.stack([ub[:, 1], -ub[:, 0], zeros], dim=1)
     z_cross_a = torch.stack([-ua[:, 1], ua[:, 0], zeros], dim=1)
@@ -217,23 +229,6 @@ class _PolygonIrradiance(torch.autograd.Function):
         return grad, None
 
 
-def _vector_edge_terms(a: torch.Tensor, b: torch.Tensor):
-    """Edge vectors v(a, b) = (â × b̂) · θ/sin θ ``[E, 3]`` and what their gradient needs:
-    :func:`_edge_terms` for every axis at once (its f is v_z)."""
-    tiny = torch.finfo(a.dtype).tiny
-    la = torch.linalg.vector_norm(a, dim=1, keepdim=True).clamp_min(tiny ** 0.25)
-    lb = torch.linalg.vector_norm(b, dim=1, keepdim=True).clamp_min(tiny ** 0.25)
-    ua, ub = a / la, b / lb
-    c = torch.cross(ua, ub, dim=1)
-    sin = torch.linalg.vector_norm(c, dim=1)
-    cos = (ua * ub).sum(dim=1)
-    theta = torch.atan2(sin, cos)
-    sin_safe = sin.clamp_min(tiny ** (1.0 / 3.0))
-    t2 = theta * theta
-    g = torch.where(theta < _G_SERIES_BELOW, 1.0 + t2 * (1.0 / 6.0 + t2 * (7.0 / 360.0)), theta / sin_safe)
-    return c * g.unsqueeze(1), (la, lb, ua, ub, c, sin, cos, theta, sin_safe, t2, g)
-
-
 class _VectorIrradiance(torch.autograd.Function):
     """The vector form factor of already-clipped ragged polygons, with the analytic vertex
     gradient: _PolygonIrradiance's, with the upstream gradient G (a vector per polygon)
@@ -248,8 +243,8 @@ class _VectorIrradiance(torch.autograd.Function):
         if vertices.shape[0] == 0:
             return out
         poly, nxt = _polygon_index(offsets, vertices.shape[0])
-        v, _ = _vector_edge_terms(vertices, vertices[nxt])
-        return out.index_add_(0, poly, v) * _INV_TWO_PI
+        _, _, _, _, c, _, _, _, _, _, g = _edge_geometry(vertices, vertices[nxt])
+        return out.index_add_(0, poly, c * g.unsqueeze(1)) * _INV_TWO_PI
 
     @staticmethod
     def backward(ctx, grad_out):
@@ -259,10 +254,8 @@ class _VectorIrradiance(torch.autograd.Function):
         if vertices.shape[0] == 0:
             return torch.zeros_like(vertices), None
         poly, nxt = _polygon_index(offsets, vertices.shape[0])
-        _, (la, lb, ua, ub, c, sin, cos, theta, sin_safe, t2, g) = _vector_edge_terms(vertices, vertices[nxt])
-        k_series = 1.0 / 3.0 + t2 * (2.0 / 15.0 + t2 * (2.0 / 63.0 + t2 * (4.0 / 675.0)))
-        k_closed = (sin - theta * cos) / sin_safe ** 3
-        k = torch.where(theta < _K_SERIES_BELOW, k_series, k_closed).unsqueeze(1)
+        la, lb, ua, ub, c, sin, cos, theta, sin_safe, t2, g = _edge_geometry(vertices, vertices[nxt])
+        k = _k_of_theta(sin, cos, theta, sin_safe, t2).unsqueeze(1)
         e = (grad_out * _INV_TWO_PI)[poly]  # [E, 3]: each edge's upstream gradient
         ce, g1 = (c * e).sum(1, keepdim=True), g.unsqueeze(1)
         dfa = (g1 * torch.cross(ub, e, dim=1) - ce * (k * torch.cross(c, ua, dim=1) + g1 * ua)) / la
