@@ -690,30 +690,30 @@ void run_beam(const ShadowInputs& in, const ShadowBeams& beams, std::int64_t bi,
   // Traced mode: the frustum of the scene BVH's queries, through the engine's window (the
   // light's hull: up to 1/8 fewer candidates than through its bounding box), or through
   // the bounding box where the tree finds the hull's corners too nearly collinear.
-  double corners[3 * kMaxWindowHull], box_corners[12];
-  BeamBatch frustum, box_frustum;
+  double corners[3 * kMaxWindowHull];
+  // Corner w of the window in world space at distance 1 along the axis (engine units x, y).
+  auto window_corner = [&](double x, double y, double* out) {
+    const double X = cx + x * hx, Y = cy + y * hy;
+    for (int c = 0; c < 3; ++c) out[c] = p[c] + a[c] + X * u[c] + Y * v[c];
+  };
+  BeamBatch frustum;
   if (tracer.bvh) {
-    for (int w = 0; w < k; ++w) {
-      const double X = cx + win[2 * w] * hx, Y = cy + win[2 * w + 1] * hy;
-      for (int c = 0; c < 3; ++c) corners[3 * w + c] = p[c] + a[c] + X * u[c] + Y * v[c];
-    }
-    const double cu[4] = {-1.0, 1.0, 1.0, -1.0}, cv[4] = {-1.0, -1.0, 1.0, 1.0};
-    for (int w = 0; w < 4; ++w) {
-      const double X = cx + cu[w] * hx, Y = cy + cv[w] * hy;
-      for (int c = 0; c < 3; ++c) box_corners[3 * w + c] = p[c] + a[c] + X * u[c] + Y * v[c];
-    }
-    frustum.origins = p, frustum.windows = corners, frustum.axes = a, frustum.count = 1, frustum.k = k;
-    box_frustum = frustum;
-    box_frustum.windows = box_corners, box_frustum.k = 4;
+    for (int w = 0; w < k; ++w) window_corner(win[2 * w], win[2 * w + 1], corners + 3 * w);
+    frustum.origins = p, frustum.axes = a, frustum.count = 1;
   }
   // One scene BVH query of the beam (far: its far distance, near: 0 for none).
   auto query = [&](double query_near, double query_far, const BehindCull* behind, std::vector<std::int64_t>& out) {
-    frustum.near = box_frustum.near = &query_near;
-    frustum.far = box_frustum.far = &query_far;
+    frustum.near = &query_near;
+    frustum.far = &query_far;
+    frustum.windows = corners, frustum.k = k;
     const std::size_t start = out.size();
     if (tracer.bvh->query_one(frustum, behind, out, ts.bvh).empty()) return true;
     out.resize(start);
-    res.error = tracer.bvh->query_one(box_frustum, behind, out, ts.bvh);
+    double box[12];
+    const double bx[4] = {-1.0, 1.0, 1.0, -1.0}, by[4] = {-1.0, -1.0, 1.0, 1.0};
+    for (int w = 0; w < 4; ++w) window_corner(bx[w], by[w], box + 3 * w);
+    frustum.windows = box, frustum.k = 4;
+    res.error = tracer.bvh->query_one(frustum, behind, out, ts.bvh);
     return res.error.empty();
   };
   if (in.closed && planes.planar[std::size_t(l)]) {
@@ -763,9 +763,9 @@ void run_beam(const ShadowInputs& in, const ShadowBeams& beams, std::int64_t bi,
     hits = ts.hits.data();
     num_hits = std::int64_t(ts.hits.size());
   }
-  // The query above already left these out; candidates given by the caller still hold them.
+  // Candidates given by the caller still hold them; the tree's query left them out.
   auto cull = [&](std::int64_t f, int side) {
-    if (!counted || in.closed[f] == 0 || in.emitter[f] >= 0) return false;
+    if (!counted || tracer.bvh || in.closed[f] == 0 || in.emitter[f] >= 0) return false;
     return (in.closed[f] > 0 ? side < 0 : side > 0) && drops_mesh(&rule, std::llabs(in.closed[f]));
   };
   for (std::int64_t h = 0; h < num_hits; ++h) {

@@ -963,12 +963,7 @@ bool Vectorizer::cut_along(std::int64_t t64, int e) {
   const Point a{to_fixed(p[0]), to_fixed(p[1])}, b{to_fixed(q[0]), to_fixed(q[1])};
   if (a == b) return true;
   const std::int32_t line = std::int32_t(3 * t64 + e);
-  Ring &left = w_.left, &right = w_.right;
-  std::vector<int>& s = w_.s;
-  std::vector<i128>& c = w_.c;
   std::vector<std::int32_t>& leaves = w_.leaves;
-  std::vector<VisiblePolygon>& pieces = w_.pieces;
-  std::vector<Ring>& residuals = w_.residuals;
 
   maybe_rebuild();
   // A segment along an axis has a box of zero width: the tree's strict overlap test
@@ -976,7 +971,7 @@ bool Vectorizer::cut_along(std::int64_t t64, int e) {
   tree_.query(Box{std::min(a.x, b.x), std::min(a.y, b.y), std::max(a.x, b.x), std::max(a.y, b.y)}, -kInf, leaves);
   for (const std::int32_t leaf : leaves) {
     const VisiblePolygon& host = tree_.poly(leaf);
-    if (classify_against(host.ring, a, b, line, s, c) != 0) continue;
+    if (classify_against(host.ring, a, b, line, w_.s, w_.c) != 0) continue;
     // The line crosses the host: the segment does unless both its ends lie on the outer
     // side of one host edge (touching is not crossing). With the line's own test above,
     // these are the separating axes of a convex polygon and a segment. A segment that
@@ -1003,16 +998,17 @@ bool Vectorizer::cut_along(std::int64_t t64, int e) {
     }
     if (apart) continue;
     const std::int32_t owner = host.owner;
-    split_exact(host.ring, s, c, line, left, right, [&](std::int32_t edge, Point& x) { return snap(add_crossing(edge, line), x); });
-    residuals.clear();
-    if (make_convex(left)) residuals.push_back(std::move(left));
-    if (make_convex(right)) residuals.push_back(std::move(right));
-    pieces.clear();
-    append_pieces(residuals, owner, pieces);
-    if (pieces.empty())
+    split_exact(host.ring, w_.s, w_.c, line, w_.left, w_.right,
+                [&](std::int32_t edge, Point& x) { return snap(add_crossing(edge, line), x); });
+    w_.residuals.clear();
+    if (make_convex(w_.left)) w_.residuals.push_back(std::move(w_.left));
+    if (make_convex(w_.right)) w_.residuals.push_back(std::move(w_.right));
+    w_.pieces.clear();
+    append_pieces(w_.residuals, owner, w_.pieces);
+    if (w_.pieces.empty())
       tree_.remove(leaf);
     else
-      tree_.replace(leaf, pieces);
+      tree_.replace(leaf, w_.pieces);
   }
   return true;
 }
