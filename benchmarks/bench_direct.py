@@ -119,8 +119,10 @@ def refinement(name: str):
     """The ``refine`` argument of render for a ``--refine`` / ``--ref-refine`` name."""
     import torchvec
 
+    # The reference refines 30% of the pixels at any size (reference_side=None), as it did
+    # before the default share fell with the image side: its error stays far below ours.
     return {"default": torchvec.Refinement(), "high": torchvec.HIGH_QUALITY,
-            "reference": torchvec.Refinement(0.3, 2, 1.0 / 3.0, 8)}[name]
+            "reference": torchvec.Refinement(0.3, 2, 1.0 / 3.0, 8, reference_side=None)}[name]
 
 
 def worker_torchvec(xml: str, threads: int, out: str, fd_step: float, derivatives: bool, forward_only: bool = False,

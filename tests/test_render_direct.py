@@ -151,6 +151,38 @@ def test_refine_is_validated():
             torchvec.Refinement(**kw)
 
 
+def test_refined_share_shrinks_with_the_image_side():
+    # Pixels that need sub-pixel points lie along curves: their share falls as 1/side
+    # above the reference side, and stays as given below it (or with reference_side=None).
+    r = torchvec.Refinement(0.1)
+    assert r.share(128, 128) == pytest.approx(0.1) and r.share(32, 8) == pytest.approx(0.1)
+    assert r.share(512, 512) == pytest.approx(0.025)
+    assert r.share(512, 128) == pytest.approx(0.05)
+    assert torchvec.Refinement(0.1, reference_side=None).share(512, 512) == pytest.approx(0.1)
+    assert torchvec.Refinement(0.2, reference_side=64).share(256, 256) == pytest.approx(0.05)
+    for bad in (0, -3, 2.5, True, "128"):
+        with pytest.raises(ValueError, match="reference_side"):
+            torchvec.Refinement(reference_side=bad)
+
+
+def test_render_refines_the_side_scaled_share(monkeypatch):
+    seen = []
+
+    def spy(image, width, height, fraction):
+        seen.append((width, height, fraction))
+        return torch.zeros(0, dtype=torch.int64)
+
+    monkeypatch.setattr(direct, "curved_pixels", spy)
+    scene = torchvec.Scene([ground()], [square_light()], camera=down_camera(256, 2))
+    torchvec.render(scene, mode="direct")
+    assert seen == [(256, 2, pytest.approx(0.1))]  # sqrt(256 * 2) < 128: as given
+    scene = torchvec.Scene([ground()], [square_light()], camera=down_camera(200, 100))
+    seen.clear()
+    torchvec.render(scene, mode="direct", refine=0.2)
+    torchvec.render(scene, mode="direct", refine=torchvec.Refinement(0.2, reference_side=None))
+    assert seen == [(200, 100, pytest.approx(0.2 * 128 / 20000 ** 0.5)), (200, 100, pytest.approx(0.2))]
+
+
 def test_renderer_module_passes_refine():
     scene = torchvec.Scene([ground()], [square_light()], camera=down_camera(4, 4))
     want = torchvec.render(scene, mode="direct", refine=torchvec.HIGH_QUALITY)

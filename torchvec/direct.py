@@ -427,10 +427,11 @@ def render_direct(scene, *, tile: int = 16, split_penetrating: bool = True, refi
                                      camera, origin)
             contribution = weight[shaded].unsqueeze(1) * radiance
             color = color.index_add(0, e_pixel, contribution)
-            if refine.fraction > 0.0:
+            share = refine.share(width, height)
+            if share > 0.0:
                 image = color + (1.0 - cover).unsqueeze(1) * background
                 # Most curved first: the top share of the chosen pixels gets the finer grid.
-                ranked = curved_pixels(image, width, height, refine.fraction)
+                ranked = curved_pixels(image, width, height, share)
                 tier = torch.zeros(num_pixels, dtype=torch.int64)
                 tier[ranked] = 1
                 tier[ranked[: int(ranked.shape[0] * refine.fine_fraction + 1e-9)]] = 2

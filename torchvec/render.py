@@ -217,11 +217,12 @@ def render(scene, mode: str = "albedo", *, tile: int = 16, aovs: bool = False, s
             penetration); False decides each overlap by its centroid's depth.
         refine: ``"direct"`` mode only: which pixels (those whose first shading bends
             most) are shaded again at sub-pixel shading points: a number, the fraction of
-            pixels (2x2 points per visible piece, 4x4 for the most curved tenth of them),
-            or a :class:`torchvec.Refinement` for the grids too
-            (``torchvec.HIGH_QUALITY`` for reference images); 0 gives one shading point per
-            group of pieces everywhere. The default 0.1 cut the error of the benchmark cow
-            scene 10x for ~40% more time (table in :class:`torchvec.Refinement`).
+            pixels at 128x128 and below (2x2 points per visible piece, 4x4 for the most
+            curved tenth of them; larger images refine a share falling as 1/side, since
+            those pixels lie along curves), or a :class:`torchvec.Refinement` for the grids
+            too (``torchvec.HIGH_QUALITY`` for reference images); 0 gives one shading point
+            per group of pieces everywhere. The default 0.1 cut the error of the benchmark
+            cow scene 10x for ~25-40% more time (tables in :class:`torchvec.Refinement`).
 
     Returns:
         ``[H, W, 3]`` image (float32, or float64 if any scene input is float64), or a

@@ -38,6 +38,15 @@ class Refinement:
     most curved ``fine_fraction`` of those get a ``fine_cells x fine_cells`` grid instead.
     More cells cost more shadow beams where they are most expensive (penumbrae).
 
+    ``fraction`` is the share at ``reference_side`` x ``reference_side`` pixels (128) and
+    below; a larger image refines ``fraction * reference_side / sqrt(W * H)`` of its pixels
+    (:meth:`share`). The pixels that need more points lie along curves (penumbra edges,
+    contact shadows, silhouettes), so their number grows with the image's side, not its
+    area: at 512^2, 2.5% of the pixels held 97.8% of the squared error of the unrefined
+    image against a reference, and refining 2.5% instead of 10% took 31.2 s instead of
+    42.2 s for an RMS error of 2.5e-5 instead of 1.9e-5 (against 1.24e-4 unrefined; one
+    run, 2 threads). ``reference_side=None`` refines ``fraction`` of every image.
+
     Measured on the 128^2 spot-cow benchmark scene (forward, 2 threads, one run each on a
     quiet machine; error against the 512^2 render of ``Refinement(0.3, 2, 1/3, 8)``
     box-filtered 4x4, itself within 6e-6 of the default's at 512^2):
@@ -52,11 +61,14 @@ class Refinement:
     ====================================  ========  ==========
 
     Attributes:
-        fraction: share of the pixels refined, in ``[0, 1]`` (0: none).
+        fraction: share of the pixels refined (of an image of ``reference_side`` squared
+            pixels or fewer), in ``[0, 1]`` (0: none).
         cells: sub-cells per side for them, >= 1.
         fine_fraction: share of the refined pixels (most curved first) given
             ``fine_cells`` instead, in ``[0, 1]``.
         fine_cells: sub-cells per side for those, >= ``cells``.
+        reference_side: image side (pixels) up to which ``fraction`` applies as it is; a
+            positive int, or None to apply it at every size.
 
     Raises:
         ValueError: a value out of range (named).
@@ -66,6 +78,7 @@ class Refinement:
     cells: int = SUBDIVISION
     fine_fraction: float = 0.1
     fine_cells: int = 4
+    reference_side: int | None = 128
 
     def __post_init__(self):
         for name in ("fraction", "fine_fraction"):
@@ -78,6 +91,15 @@ class Refinement:
                 raise ValueError(f"{name} must be a positive int, got {v!r}")
         if self.fine_cells < self.cells:
             raise ValueError(f"fine_cells ({self.fine_cells}) must be at least cells ({self.cells})")
+        side = self.reference_side
+        if side is not None and (isinstance(side, bool) or not isinstance(side, int) or side < 1):
+            raise ValueError(f"reference_side must be a positive int or None, got {side!r}")
+
+    def share(self, width: int, height: int) -> float:
+        """The share of a ``width`` x ``height`` image's pixels to refine (see the class)."""
+        if self.reference_side is None:
+            return float(self.fraction)
+        return float(self.fraction) * min(1.0, self.reference_side / (width * height) ** 0.5)
 
 
 #: A setting for reference-quality images (the equal-time benchmark's; see :class:`Refinement`).
