@@ -45,6 +45,19 @@ def _halfplane(coef: np.ndarray, bound: float) -> Polygon:
     return Polygon(out) if len(out) >= 3 else Polygon()
 
 
+def _polygonal(geom):
+    """The areal part of an overlay result.
+
+    GEOS 3.14 (shapely 2.2) may return a collection that mixes polygons with the lines and
+    points that snap-rounding collapsed them to, and refuses such mixed input to the next
+    overlay; the collapsed parts have no area, so dropping them changes nothing measured.
+    """
+    if geom.geom_type in ("Polygon", "MultiPolygon"):
+        return geom
+    parts = [p for p in shapely.get_parts(geom) if p.geom_type in ("Polygon", "MultiPolygon")]
+    return shapely.union_all(parts, grid_size=GRID) if parts else Polygon()
+
+
 def visible_regions(tris: np.ndarray) -> list:
     """Visible region (shapely geometry) of every triangle of ``tris [N, 3, 3]``."""
     tris = np.asarray(tris, dtype=np.float64)
@@ -63,9 +76,9 @@ def visible_regions(tris: np.ndarray) -> list:
             if abs(diff[0]) + abs(diff[1]) < 1e-14:
                 front = polys[j] if diff[2] > 0 else None
             else:
-                front = shapely.intersection(polys[j], _halfplane(diff, bound), grid_size=GRID)
+                front = _polygonal(shapely.intersection(polys[j], _halfplane(diff, bound), grid_size=GRID))
             if front is not None and not front.is_empty:
-                region = shapely.difference(region, front, grid_size=GRID)
+                region = _polygonal(shapely.difference(region, front, grid_size=GRID))
         out.append(region)
     return out
 
