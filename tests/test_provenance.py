@@ -54,8 +54,10 @@ def _check_records(prov: np.ndarray, n: int, k: int) -> None:
     cr = prov[kind == P.CROSSING]
     for cols in ((1, 2, 3), (4, 5, 6)):
         t, a, b = cr[:, cols[0]], cr[:, cols[1]], cr[:, cols[2]]
-        # No pixel-grid lines: only renderers cut along pixels.
-        assert np.isin(t, [P.TRIANGLE_EDGE, P.WINDOW_EDGE, P.PENETRATION]).all()
+        # No pixel-grid lines: only renderers cut along pixels. Cell lines only in big beams.
+        assert np.isin(t, [P.TRIANGLE_EDGE, P.WINDOW_EDGE, P.PENETRATION, P.CELL_X, P.CELL_Y]).all()
+        c = (t == P.CELL_X) | (t == P.CELL_Y)
+        assert (np.abs(a[c]) <= 2**30).all() and (b[c] == -1).all(), "cell lines lie in the window"
         e = t == P.TRIANGLE_EDGE
         assert ((a[e] >= 0) & (a[e] < n) & (b[e] >= 0) & (b[e] < 3)).all()
         w = t == P.WINDOW_EDGE

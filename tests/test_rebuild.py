@@ -26,7 +26,8 @@ from scenes import penetrating, perspective, snap
 D = torch.float64
 ROOT = Path(__file__).resolve().parents[1]
 GRID = (-1.0, -1.0, 2.0 / 7, 2.0 / 5)
-LINE_TYPES = (P.TRIANGLE_EDGE, P.WINDOW_EDGE, P.PENETRATION, P.GRID_X, P.GRID_Y)
+LINE_TYPES = (P.TRIANGLE_EDGE, P.WINDOW_EDGE, P.PENETRATION, P.GRID_X, P.GRID_Y, P.CELL_X, P.CELL_Y)
+AXIS_LINES = (P.GRID_X, P.GRID_Y, P.CELL_X, P.CELL_Y)
 
 
 def _random_inputs(seed: int, n: int = 5, k: int = 5):
@@ -47,6 +48,8 @@ def _line(g, t: int, n: int, k: int):
     if t == P.PENETRATION:
         a = pick(n)
         return [t, a, (a + 1 + pick(n - 1)) % n]
+    if t in (P.CELL_X, P.CELL_Y):  # fixed-point coordinates within the guard box
+        return [t, int(torch.randint(-(1 << 31), 1 << 31, (1,), generator=g)), -1]
     return [t, pick(7) - 1, -1]  # grid lines, one off the image too
 
 
@@ -59,8 +62,8 @@ def synthetic_provenance(seed: int, per_pair: int = 2, n: int = 5, k: int = 5):
     rows += [[P.WINDOW_CORNER, w, -1, -1, -1, -1, -1] for w in range(k)]
     for ta in LINE_TYPES:
         for tb in LINE_TYPES:
-            if ta == tb and ta in (P.GRID_X, P.GRID_Y):
-                continue
+            if ta in AXIS_LINES and tb in AXIS_LINES and (ta in (P.GRID_X, P.CELL_X)) == (tb in (P.GRID_X, P.CELL_X)):
+                continue  # parallel
             made = 0
             while made < per_pair:
                 row = [P.CROSSING, *_line(g, ta, n, k), *_line(g, tb, n, k)]
@@ -287,6 +290,7 @@ def _small():
         ([P.CROSSING, P.TRIANGLE_EDGE, 0, 0, P.WINDOW_EDGE, -1, -1], "row 3: a WINDOW_EDGE line names a window edge"),
         ([P.CROSSING, P.PENETRATION, 0, 5, P.WINDOW_EDGE, 0, -1], "row 3: a PENETRATION line names a triangle"),
         ([P.CROSSING, 9, 0, 0, P.WINDOW_EDGE, 0, -1], "row 3: unknown line type"),
+        ([P.CROSSING, P.CELL_X, 1 << 40, -1, P.WINDOW_EDGE, 0, -1], "row 3: a CELL line lies outside the guard box"),
     ],
 )
 def test_exception_bad_rows(row, match):

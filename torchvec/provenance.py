@@ -28,6 +28,12 @@ Line types (cols 1 and 4 of a CROSSING row):
 * ``GRID_X = 3`` / ``GRID_Y = 4``: ``a = n``, the pixel-grid line ``x = x0 + n * dx``
   (``y = y0 + n * dy``); used by renderers that cut visible polygons along pixels.
   The grid itself is the renderer's, so ``recompute_vertices`` needs it passed in.
+* ``CELL_X = 5`` / ``CELL_Y = 6``: ``a = m``, the constant line ``x = m / 2**30``
+  (``y = m / 2**30``), ``m`` a fixed-point coordinate of the beam. A big beam (32768
+  triangles or more, inserted front to back) starts with its uncovered window split
+  into cells along such lines, so that what stays uncovered is made of short pieces:
+  they bound uncovered polygons, and the pieces of a partly hidden triangle that lay in
+  different cells. Nothing depends on them, so they carry no gradient.
 
 A line is turned into homogeneous coefficients ``l = (A, B, C)`` with
 ``A x + B y + C = 0``; a crossing is ``l_A x l_B`` dehomogenised. Everything here is
@@ -48,6 +54,9 @@ WINDOW_EDGE = 1
 PENETRATION = 2
 GRID_X = 3
 GRID_Y = 4
+CELL_X = 5
+CELL_Y = 6
+CELL_SCALE = 2.0**-30  # window units per fixed-point unit of a CELL line
 
 PROVENANCE_COLUMNS = 7
 
@@ -107,6 +116,13 @@ def _lines(kind_type, a, b, triangles, window, grid):
             coeff = torch.zeros(coord.shape[0], 3, dtype=dtype, device=triangles.device)
             coeff[:, axis] = 1.0
             coeff[:, 2] = -coord
+            out = out.index_put((m.nonzero().squeeze(1),), coeff)
+    for t, axis in ((CELL_X, 0), (CELL_Y, 1)):
+        m = kind_type == t
+        if m.any():
+            coeff = torch.zeros(int(m.sum()), 3, dtype=dtype, device=triangles.device)
+            coeff[:, axis] = 1.0
+            coeff[:, 2] = -a[m].to(dtype) * CELL_SCALE
             out = out.index_put((m.nonzero().squeeze(1),), coeff)
     return out
 

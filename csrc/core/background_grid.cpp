@@ -10,8 +10,8 @@ namespace tv {
 void BackgroundGrid::Cells::set(const Box& a, int cells) {
   area = a;
   n = std::max(cells, 1);
-  w = std::max<i64>(1, (a.x1 - a.x0 + n - 1) / n);
-  h = std::max<i64>(1, (a.y1 - a.y0 + n - 1) / n);
+  w = cell_size(a.x1 - a.x0, n);
+  h = cell_size(a.y1 - a.y0, n);
 }
 
 int BackgroundGrid::Cells::column(i64 x) const {

@@ -21,6 +21,7 @@
 // dragon's triangles are hidden, and are rejected so from a few cells.
 #pragma once
 
+#include <algorithm>
 #include <cstdint>
 #include <vector>
 
@@ -33,6 +34,8 @@ class BackgroundGrid {
   // Cells over `area` (which holds every polygon and query box): `cells` per side for
   // the lists, `cover_cells` per side for the depth bound.
   void reset(const Box& area, int cells, int cover_cells);
+  // The side of a cell when `extent` is divided into `cells` (the last cell may be smaller).
+  static i64 cell_size(i64 extent, int cells) { return std::max<i64>(1, (extent + cells - 1) / std::max(cells, 1)); }
   void add(std::int32_t id, const Ring& ring);
   void remove(std::int32_t id);
   // Appends the polygons whose box overlaps `box` (touching is not overlapping). Returns

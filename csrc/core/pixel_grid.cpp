@@ -71,6 +71,7 @@ void run_tile(const double* tri, const std::vector<std::int64_t>& members, std::
   Vectorizer engine;
   VectorizeOptions vo;
   vo.split_penetrating = opt.split_penetrating;
+  vo.split_uncovered = false;  // image_line has no record for a constant line of the tile
   engine.reset(window, 4, local.data(), labels.data(), m, vo);
   engine.insert_all();
 

@@ -14,6 +14,8 @@ enum LineType : std::int32_t {
   kPenetration = 2,
   kGridX = 3,
   kGridY = 4,
+  kCellX = 5,  // x = a / 2^30 (a fixed-point coordinate): where a big beam's uncovered window is split
+  kCellY = 6,
   // Internal only: a side of the guard box. Guard lines lie outside the window, so no
   // vertex made from one survives window clipping and none is ever emitted.
   kGuardSide = 99,

@@ -4,10 +4,12 @@
 #include <algorithm>
 #include <cmath>
 #include <cstddef>
+#include <cstdlib>
 #include <limits>
 #include <type_traits>
 #include <vector>
 
+#include "fixed_point.h"
 #include "provenance.h"
 
 #ifdef TORCHVEC_WITH_OPENMP
@@ -118,6 +120,10 @@ Line line_of(const std::int64_t* l, const RebuildInputs& in) {
     }
     case kGridX:
       return {1.0, 0.0, -(in.grid[0] + double(a) * in.grid[2])};
+    case kCellX:
+      return {1.0, 0.0, -to_double(a)};
+    case kCellY:
+      return {0.0, 1.0, -to_double(a)};
     default:  // kGridY (rows are validated before use)
       return {0.0, 1.0, -(in.grid[1] + double(a) * in.grid[3])};
   }
@@ -137,6 +143,9 @@ const char* check_line(const std::int64_t* l, const RebuildInputs& in) {
     case kGridX:
     case kGridY:
       return in.grid ? nullptr : "provenance holds pixel-grid lines: pass grid=(x0, y0, dx, dy)";
+    case kCellX:
+    case kCellY:
+      return std::llabs(a) > (std::int64_t(1) << 32) ? "a CELL line lies outside the guard box" : nullptr;
     default:
       return "unknown line type";
   }

@@ -859,6 +859,7 @@ void run_beam(const ShadowInputs& in, const ShadowBeams& beams, std::int64_t bi,
   }
   VectorizeOptions opt;
   opt.split_penetrating = true;
+  opt.split_uncovered = false;  // line_row has no record for a constant line of the beam
   engine.reset(&beams.hull[2 * kMaxWindowHull * bi], int(beams.hull_size[bi]), tri.data(), labels.data(), n, opt);
   // Nearest first: the result does not depend on the order (paper §4), but the Visibility
   // BVH's depth bounds then reject most of what lies behind (the light comes last), and

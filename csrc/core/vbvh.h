@@ -55,6 +55,8 @@ class Vbvh {
   // 0 to keep the uncovered window in the tree (small beams: one less structure to
   // keep up); `cover_cells`: cells per side of the depth bound.
   void reset(Ring window, double window_zmax, int background_cells, int cover_cells);
+  // The same with the uncovered window given as pieces (moved from) that tile `area`.
+  void reset(std::vector<Ring>& uncovered, const Box& area, double window_zmax, int background_cells, int cover_cells);
 
   // Polygons whose box overlaps `box` and whose visible depth may be behind `zmin`.
   void query(const Box& box, double zmin, std::vector<std::int32_t>& polys) const;

@@ -3,14 +3,13 @@
 // visible, and recording where every vertex came from.
 #include "vectorizer.h"
 
-#include "edge_lines.h"
-
 #include <algorithm>
 #include <cmath>
 #include <cstring>
 #include <limits>
 #include <unordered_map>
 #include <utility>
+#include <vector>
 
 namespace tv {
 
@@ -58,7 +57,7 @@ void Vectorizer::reset(const double* window, int num_corners, const double* tria
   }
   depth_tol_ = kDepthTolerance * std::max(zscale, 1e-300);
 
-  canonical_edge_lines(tri_, n_, window_, canon_);
+  edge_lines_.reset(tri_, n_, window_);
 
   for (int g = 0; g < 4; ++g) guard_line_[g] = add_line(LineRec{kGuardSide, g, -1});
 
@@ -75,8 +74,69 @@ void Vectorizer::reset(const double* window, int num_corners, const double* tria
   constexpr std::int64_t kGridFrom = 1 << 15;  // triangles; at 25k the tree is 2% faster
   const int cells = int(std::clamp(std::sqrt(double(n_) / 32.0), 1.0, 256.0));
   const bool grid = n_ >= kGridFrom && opt_.depth_order;
-  tree_.reset(std::move(win), kInf, grid ? cells : 0, 2 * cells);
+  if (grid && opt_.split_uncovered) {
+    // The uncovered window starts as one piece per cell. Cut out triangle by triangle, a
+    // piece otherwise leaves residuals that run across all of what is left (each cut
+    // along a triangle's edge line crosses the whole piece): long slivers, listed in
+    // every cell they pass and met by every triangle inserted along them. Kept within a
+    // cell, they stay short. Dragon in one beam: 1.6M triangles 1.4x faster, 400k 1.2x,
+    // 100k within the noise; 4% more output polygons at 1.6M.
+    std::vector<Ring>& pieces = w_.residuals;
+    pieces.clear();
+    split_into_cells(win, cells, pieces);
+    tree_.reset(pieces, bounds(win), kInf, cells, 2 * cells);
+  } else {
+    tree_.reset(std::move(win), kInf, grid ? cells : 0, 2 * cells);
+  }
   leaves_at_rebuild_ = 1;
+}
+
+void Vectorizer::split_into_cells(const Ring& win, int cells, std::vector<Ring>& out) {
+  const Box area = bounds(win);
+  // Cell boundaries, as the background grid draws them.
+  auto boundaries = [cells](i64 lo, i64 hi) {
+    const i64 step = BackgroundGrid::cell_size(hi - lo, cells);
+    std::vector<i64> at;
+    for (i64 p = lo; p < hi; p += step) at.push_back(p);
+    at.push_back(hi);
+    return at;
+  };
+  const std::vector<i64> xs = boundaries(area.x0, area.x1), ys = boundaries(area.y0, area.y1);
+  // A side of the box that a window edge lies along is that edge's line (so that its
+  // vertices follow the window), the others constant lines.
+  auto line_at = [&](int axis, i64 at, bool side) {
+    if (side)
+      for (int w = 0; w < k_; ++w) {
+        const Point& p = window_[w];
+        const Point& q = window_[(w + 1) % k_];
+        if (axis == 0 ? (p.x == at && q.x == at) : (p.y == at && q.y == at)) return window_line(w);
+      }
+    return add_line(LineRec{axis == 0 ? kCellX : kCellY, at, -1});
+  };
+  std::vector<std::int32_t> lx(xs.size()), ly(ys.size());
+  for (std::size_t i = 0; i < xs.size(); ++i) lx[i] = line_at(0, xs[i], i == 0 || i + 1 == xs.size());
+  for (std::size_t i = 0; i < ys.size(); ++i) ly[i] = line_at(1, ys[i], i == 0 || i + 1 == ys.size());
+  // The window is its box when all four sides are window lines: nothing to clip.
+  const bool is_box = k_ == 4 && lx.front() < 3 * n_ + k_ && lx.back() < 3 * n_ + k_ && ly.front() < 3 * n_ + k_ &&
+                      ly.back() < 3 * n_ + k_;
+  const std::size_t nx = xs.size(), ny = ys.size();
+  std::vector<std::int32_t> corner(nx * ny);  // crossings, made once for the cells around them
+  for (std::size_t r = 0; r < ny; ++r)
+    for (std::size_t c = 0; c < nx; ++c) corner[r * nx + c] = add_crossing(lx[c], ly[r]);
+  for (std::size_t r = 0; r + 1 < ny; ++r) {
+    for (std::size_t c = 0; c + 1 < nx; ++c) {
+      Ring cell(4);  // counter-clockwise; each vertex carries the line of the edge it starts
+      cell[0] = Vertex{Point{xs[c], ys[r]}, corner[r * nx + c], ly[r]};
+      cell[1] = Vertex{Point{xs[c + 1], ys[r]}, corner[r * nx + c + 1], lx[c + 1]};
+      cell[2] = Vertex{Point{xs[c + 1], ys[r + 1]}, corner[(r + 1) * nx + c + 1], ly[r + 1]};
+      cell[3] = Vertex{Point{xs[c], ys[r + 1]}, corner[(r + 1) * nx + c], lx[c]};
+      if (!is_box) {
+        clip_to_window(cell);
+        if (cell.size() < 3) continue;
+      }
+      out.push_back(std::move(cell));
+    }
+  }
 }
 
 std::int32_t Vectorizer::add_line(LineRec l) {
@@ -161,10 +221,10 @@ ProvRec Vectorizer::prov(std::int32_t id) const {
   return extra_provs_[id - 3 * n_ - k_];
 }
 
-bool Vectorizer::share_edge(std::int32_t a, std::int32_t b) const {
+bool Vectorizer::share_edge(std::int32_t a, std::int32_t b) {
   for (int i = 0; i < 3; ++i)
     for (int j = 0; j < 3; ++j)
-      if (canon_[3 * a + i] == canon_[3 * b + j]) return true;
+      if (canonical(3 * a + i) == canonical(3 * b + j)) return true;
   return false;
 }
 
@@ -288,6 +348,11 @@ bool Vectorizer::fixed_point_polygon(std::int64_t t, Ring& out) {
 int Vectorizer::classify_against(const Ring& r, const Point& a, const Point& b, std::int32_t cut_line,
                                  std::vector<int>& s, std::vector<i128>& c) {
   int side = classify(r, a, b, s, c);
+  forced_count_ = 0;
+  forced_cut_ = cut_line;
+  // Wholly on the left: putting the ends of an edge on the cut (below) leaves nothing
+  // on the right, so the answer stands, and callers read s and c only when it is 0.
+  if (side > 0) return side;
   // An edge that lies on the cutting line itself (rounding left its ends a unit off)
   // must not be cut: its ends count as on the line. Cutting it would make a "crossing"
   // of a line with itself, which no provenance can rebuild.
@@ -301,8 +366,6 @@ int Vectorizer::classify_against(const Ring& r, const Point& a, const Point& b, 
     c[i] = c[j] = 0;
     touched = true;
   }
-  forced_count_ = 0;
-  forced_cut_ = cut_line;
   if (side == 0 && cut_line < 3 * n_) touched |= ideal_sides(r, a, b, cut_line, s, c);
   if (!touched) return side;
   bool any_left = false, any_right = false;
@@ -338,8 +401,12 @@ bool Vectorizer::ideal_sides(const Ring& r, const Point& a, const Point& b, std:
   // rebuilds (parallel lines: NaN). Such an end lies between the two rounded lines: it
   // counts as on the cut.
   const std::int32_t tc = cut_line / 3, ec = cut_line % 3;
+  const double* c0 = corner_of(tc, ec);
+  const double* c1 = corner_of(tc, (ec + 1) % 3);
   // Past the guard box the lines are not through the rounded corners (see edge_cuts).
-  if (!within_guard(corner_of(tc, ec)) || !within_guard(corner_of(tc, (ec + 1) % 3))) return false;
+  if (!within_guard(c0) || !within_guard(c1)) return false;
+  // A shared corner M (below) is a corner of the cut's edge, so these are its only places.
+  const Point m0{to_fixed(c0[0]), to_fixed(c0[1])}, m1{to_fixed(c1[0]), to_fixed(c1[1])};
   // Distances to the cut, in fixed-point units (cross products over |b - a|): a line whose
   // corners lie within kCollinearUnits of the cut is the cut's line up to rounding; an end
   // is moved onto the cut only within kMoveUnits (two lines that agree at their corners to
@@ -360,6 +427,16 @@ bool Vectorizer::ideal_sides(const Ring& r, const Point& a, const Point& b, std:
     const std::size_t j = (i + 1 == n) ? 0 : i + 1;
     const std::int32_t l = r[i].line;
     if (s[i] * s[j] >= 0 || l >= 3 * n_) continue;  // not crossed, or not a triangle edge
+    // Below, a side is changed only for an end near the cut, and a corner is forced only
+    // where the edge's box holds M: without either, nothing is to be done, and the edge's
+    // triangle (a cache miss, at random) is not read.
+    constexpr i64 kSlack = 4;
+    const Point& p = r[i].p;
+    const Point& q = r[j].p;
+    const i64 bx0 = std::min(p.x, q.x) - kSlack, bx1 = std::max(p.x, q.x) + kSlack;
+    const i64 by0 = std::min(p.y, q.y) - kSlack, by1 = std::max(p.y, q.y) + kSlack;
+    auto in_box = [&](const Point& m) { return m.x >= bx0 && m.x <= bx1 && m.y >= by0 && m.y <= by1; };
+    if (!in_box(m0) && !in_box(m1) && !near_cut(p, kMoveUnits) && !near_cut(q, kMoveUnits)) continue;
     const std::int32_t th = l / 3, eh = l % 3;
     const double* h0 = corner_of(th, eh);
     const double* h1 = corner_of(th, (eh + 1) % 3);
@@ -392,11 +469,7 @@ bool Vectorizer::ideal_sides(const Ring& r, const Point& a, const Point& b, std:
     // Still crossed, with the corner between the ends: the crossing is the corner itself
     // (add_crossing names it and snap puts it there, however far rounding put the
     // constructed point).
-    constexpr i64 kSlack = 4;
-    const Point& p = r[i].p;
-    const Point& q = r[j].p;
-    if (s[i] * s[j] < 0 && forced_count_ < kMaxForced && pm.x >= std::min(p.x, q.x) - kSlack &&
-        pm.x <= std::max(p.x, q.x) + kSlack && pm.y >= std::min(p.y, q.y) - kSlack && pm.y <= std::max(p.y, q.y) + kSlack)
+    if (s[i] * s[j] < 0 && forced_count_ < kMaxForced && in_box(pm))
       forced_[forced_count_++] = Forced{l, std::int32_t(3 * th + k)};
   }
   return touched;
@@ -472,7 +545,6 @@ void Vectorizer::insert_all() {
       __builtin_prefetch(&planes_[std::size_t(next)].a);
       __builtin_prefetch(&planes_[std::size_t(next)].hi);
       __builtin_prefetch(labels_ + next);
-      __builtin_prefetch(&canon_[std::size_t(3 * next)]);
     }
     insert(index(i));
   }

@@ -11,6 +11,7 @@
 #include <vector>
 
 #include "convex_polygon.h"
+#include "edge_lines.h"
 #include "provenance.h"
 #include "vbvh.h"
 
@@ -20,6 +21,11 @@ struct VectorizeOptions {
   bool split_penetrating = true;  // split overlaps along the line where depth planes meet
   bool merge_convex = false;      // merge same-label, same-triangle neighbours whose union is convex
   bool depth_order = true;        // insert_all goes front to back (fast) instead of in index order
+  // In big beams, split the uncovered window into the background grid's cells (along
+  // CELL_X / CELL_Y lines, torchvec/provenance.py) so that its pieces stay short. For
+  // callers that emit the engine's lines as they are; the pixel and shadow beams map
+  // them into another frame, where a constant line of the beam has no record.
+  bool split_uncovered = true;
 };
 
 // Ragged output, ready to be copied into tensors.
@@ -89,6 +95,9 @@ class Vectorizer {
   bool hidden_before_clipping(std::int64_t t) const;
   void maybe_rebuild();
   void clip_to_window(Ring& poly);
+  // The window `win` cut along the background grid's cell boundaries (`cells` per side),
+  // each piece clipped to the window, appended to `out`.
+  void split_into_cells(const Ring& win, int cells, std::vector<Ring>& out);
   std::int32_t snap(std::int32_t prov, Point& p);
   std::int32_t add_crossing_raw(std::int32_t line_a, std::int32_t line_b);
   std::int32_t line_a_of_last_ = -1, line_b_of_last_ = -1;  // of the last add_crossing, for snap
@@ -106,7 +115,7 @@ class Vectorizer {
   // Corner k (0..2) of line_a's triangle that is an end of both edges (equal positions,
   // within the guard box), or -1. Both lines must be triangle edges.
   int shared_corner(std::int32_t line_a, std::int32_t line_b) const;
-  bool share_edge(std::int32_t a, std::int32_t b) const;
+  bool share_edge(std::int32_t a, std::int32_t b);
   double depth_of(std::int32_t owner, const Point& p) const;
   double ring_zmax(std::int32_t owner, const Ring& r) const;
   std::int64_t label_of(std::int32_t owner) const { return owner < 0 ? -1 : labels_[owner]; }
@@ -151,10 +160,10 @@ class Vectorizer {
   std::int32_t guard_line_[4] = {-1, -1, -1, -1};
   std::vector<Point> window_;
   std::vector<Plane> planes_;
-  // Canonical id of each triangle edge's line: edges with the same two endpoints (a mesh
-  // edge seen from both faces), or lying exactly on a window edge, are one line.
-  std::vector<std::int32_t> canon_;
-  std::int32_t canonical(std::int32_t line) const { return line < 3 * n_ ? canon_[line] : line; }
+  // Canonical id of each line: edges with the same two endpoints (a mesh edge seen from
+  // both faces), or lying exactly on a window edge, are one line.
+  EdgeLines edge_lines_;
+  std::int32_t canonical(std::int32_t line) { return edge_lines_.canonical(line); }
   int classify_against(const Ring& r, const Point& a, const Point& b, std::int32_t cut_line, std::vector<int>& s,
                        std::vector<i128>& c);
   // classify_against's repair of ends rounding put across a cut whose line meets theirs
