@@ -50,6 +50,25 @@ void EdgeLines::reset(const double* tri, std::int64_t n, const std::vector<Point
   if (slots_.empty()) slots_.assign(1024, Slot{0, 0, 0, 0, -1, 0});
 }
 
+EdgeLines::Slot EdgeLines::key_of(const double* p, const double* q, std::int32_t id, std::uint32_t epoch) {
+  // Endpoints in lexicographic order, so both faces' copies compare equal. Adding 0.0
+  // turns -0.0 into +0.0: the two are equal coordinates, and the hash reads bits.
+  const bool swap = q[0] < p[0] || (q[0] == p[0] && q[1] < p[1]);
+  const double* lo = swap ? q : p;
+  const double* hi = swap ? p : q;
+  return Slot{lo[0] + 0.0, lo[1] + 0.0, hi[0] + 0.0, hi[1] + 0.0, id, epoch};
+}
+
+void EdgeLines::prefetch(std::int64_t t) const {
+  __builtin_prefetch(&canon_[std::size_t(3 * t)]);
+  const double* v = tri_ + 9 * t;
+  const std::size_t mask = slots_.size() - 1;
+  for (int e = 0; e < 3; ++e) {
+    const Slot k = key_of(v + 3 * e, v + 3 * ((e + 1) % 3), -1, 0);
+    __builtin_prefetch(&slots_[std::size_t(hash_of(k.x0, k.y0, k.x1, k.y1)) & mask]);
+  }
+}
+
 std::size_t EdgeLines::find(const Slot& key) const {
   const std::size_t mask = slots_.size() - 1;
   for (std::size_t s = std::size_t(hash_of(key.x0, key.y0, key.x1, key.y1)) & mask;; s = (s + 1) & mask) {
@@ -82,12 +101,7 @@ std::int32_t EdgeLines::classify(std::int32_t line) {
       if (on_line(c, d, a) && on_line(c, d, b)) return canon = std::int32_t(3 * n_ + w);
     }
   }
-  // Endpoints in lexicographic order, so both faces' copies compare equal. Adding 0.0
-  // turns -0.0 into +0.0: the two are equal coordinates, and the hash reads bits.
-  const bool swap = q[0] < p[0] || (q[0] == p[0] && q[1] < p[1]);
-  const double* lo = swap ? q : p;
-  const double* hi = swap ? p : q;
-  const Slot key{lo[0] + 0.0, lo[1] + 0.0, hi[0] + 0.0, hi[1] + 0.0, line, epoch_};
+  const Slot key = key_of(p, q, line, epoch_);
   if (2 * (live_ + 1) > slots_.size()) grow();  // load factor at most 1/2
   Slot& slot = slots_[find(key)];
   if (slot.epoch != epoch_) {

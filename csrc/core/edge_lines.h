@@ -24,6 +24,9 @@ class EdgeLines {
   // The id every line of `line`'s class maps to: the first edge of the class asked for,
   // or the window edge it lies on. Only equality of ids means anything. Ids from 3n on
   // (window edges, the engine's own lines) are their own class.
+  // Fetch what canonical() will read for the edges of triangle t (its table slots are
+  // at random: a cache miss each).
+  void prefetch(std::int64_t t) const;
   std::int32_t canonical(std::int32_t line) {
     if (line >= 3 * n_) return line;
     const std::int32_t c = canon_[std::size_t(line)];
@@ -41,6 +44,7 @@ class EdgeLines {
   };
   void grow();
   std::size_t find(const Slot& key) const;  // the key's slot, or the empty one it would take
+  static Slot key_of(const double* p, const double* q, std::int32_t id, std::uint32_t epoch);
 
   const double* tri_ = nullptr;
   std::int64_t n_ = 0;

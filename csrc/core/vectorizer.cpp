@@ -574,6 +574,7 @@ void Vectorizer::insert(std::int64_t t64) {
   // clipped polygon lies inside that box grown by a few units (hidden_before_clipping),
   // so the test is conservative.
   if (hidden_before_clipping(t)) return;
+  edge_lines_.prefetch(t);  // read once the hosts are found and cut
   if (!fixed_point_polygon(t, tri)) return;
   const Box box = bounds(tri);
   const std::int64_t label = labels_[t];
