@@ -85,11 +85,21 @@ void BackgroundGrid::add(std::int32_t id, const Ring& ring) {
     generation_.resize(std::size_t(id) + 1, 0);
     seen_.resize(std::size_t(id) + 1, 0);
   }
-  boxes_[id] = bounds(ring);
+  const Box b = bounds(ring);
+  boxes_[id] = b;
   seen_[id] = 0;
   const Entry e{id, ++generation_[id]};
-  for_each_cell(ring, [&](int cell) { lists_[cell].push_back(e); });
   ++count_;
+  // Within one cell (as every piece of a window split into cells is), one list is
+  // enough: a box that overlaps the polygon holds one of its interior points, which lie
+  // in that cell, so a query reads it (the margin only serves the others, which are
+  // listed wherever they come within it).
+  const int c = grid_.column(b.x0), r = grid_.row(b.y0);
+  if (c == grid_.column(b.x1 - 1) && r == grid_.row(b.y1 - 1)) {
+    lists_[std::size_t(r) * grid_.n + c].push_back(e);
+    return;
+  }
+  for_each_cell(ring, [&](int cell) { lists_[cell].push_back(e); });
 }
 
 void BackgroundGrid::remove(std::int32_t id) {
