@@ -79,8 +79,8 @@ void Vectorizer::reset(const double* window, int num_corners, const double* tria
     // piece otherwise leaves residuals that run across all of what is left (each cut
     // along a triangle's edge line crosses the whole piece): long slivers, listed in
     // every cell they pass and met by every triangle inserted along them. Kept within a
-    // cell, they stay short. Dragon in one beam: 1.6M triangles 1.4x faster, 400k 1.2x,
-    // 100k within the noise; 4% more output polygons at 1.6M.
+    // cell, they stay short. Dragon in one beam, this alone: 1.6M triangles 1.4x faster,
+    // 400k 1.2x, 100k a few per cent; 4% more output polygons at 1.6M.
     std::vector<Ring>& pieces = w_.residuals;
     pieces.clear();
     split_into_cells(win, cells, pieces);
@@ -89,6 +89,11 @@ void Vectorizer::reset(const double* window, int num_corners, const double* tria
     tree_.reset(std::move(win), kInf, grid ? cells : 0, 2 * cells);
   }
   leaves_at_rebuild_ = 1;
+  // Front to back with the grid, hosts are found near where their leaves were hung, and
+  // rebuilding at every doubling cost 6% of a 1.6M-triangle dragon for no faster
+  // queries (never rebuilding measured the same as every 8x); in index order and in
+  // small beams the tree holds the uncovered window too, and rebuilds pay (see Vbvh).
+  rebuild_growth_ = grid ? 8 : 2;
 }
 
 void Vectorizer::split_into_cells(const Ring& win, int cells, std::vector<Ring>& out) {
@@ -552,7 +557,7 @@ void Vectorizer::insert_all() {
 
 void Vectorizer::maybe_rebuild() {
   const std::int64_t leaves = tree_.tree_leaf_count();
-  if (leaves >= 64 && leaves > 2 * leaves_at_rebuild_) {
+  if (leaves >= 64 && leaves > rebuild_growth_ * leaves_at_rebuild_) {
     tree_.rebuild();
     leaves_at_rebuild_ = leaves;
   }
