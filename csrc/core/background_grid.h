@@ -7,7 +7,9 @@
 // In the BVH every subtree holding one had an infinite depth bound and a box inflated by
 // it: at 1.6M triangles a query visited 213 nodes, 211 of them for such subtrees, to find
 // 8 slivers' boxes of which one met the triangle. Here a sliver is listed only in the
-// cells its polygon touches, so a query reads the few cells under the triangle.
+// cells its polygon touches, so a query reads the few cells under the triangle. The
+// single-beam engine goes further and starts the uncovered window as one piece per cell
+// (Vectorizer::split_into_cells): its pieces then stay within a cell, one list each.
 //
 // A query returns exactly the polygons whose box overlaps the query box, among those
 // that come within `kMargin` grid units of it. The others are farther than the rounding
