@@ -87,12 +87,11 @@ def triangle_gradient(prov, tri, window, grid, weights, i: int) -> torch.Tensor:
             if kind == P.PENETRATION:
                 pa, pb = plane(a), plane(b)
                 return tuple(pa[k] - pb[k] for k in range(3))
+            axis = 0 if kind in (P.GRID_X, P.CELL_X) else 1
             if kind in (P.CELL_X, P.CELL_Y):
-                axis = 0 if kind == P.CELL_X else 1
                 coord = Fraction(a) * Fraction(P.CELL_SCALE)
-                return (Dual(1 - axis), Dual(axis), Dual(-coord))
-            axis = 0 if kind == P.GRID_X else 1
-            coord = Fraction(grid[axis]) + Fraction(a) * Fraction(grid[2 + axis])
+            else:
+                coord = Fraction(grid[axis]) + Fraction(a) * Fraction(grid[2 + axis])
             return (Dual(1 - axis), Dual(axis), Dual(-coord))
 
         total = Fraction(0)

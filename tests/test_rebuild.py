@@ -27,7 +27,7 @@ D = torch.float64
 ROOT = Path(__file__).resolve().parents[1]
 GRID = (-1.0, -1.0, 2.0 / 7, 2.0 / 5)
 LINE_TYPES = (P.TRIANGLE_EDGE, P.WINDOW_EDGE, P.PENETRATION, P.GRID_X, P.GRID_Y, P.CELL_X, P.CELL_Y)
-AXIS_LINES = (P.GRID_X, P.GRID_Y, P.CELL_X, P.CELL_Y)
+X_LINES, Y_LINES = {P.GRID_X, P.CELL_X}, {P.GRID_Y, P.CELL_Y}  # x = const, y = const
 
 
 def _random_inputs(seed: int, n: int = 5, k: int = 5):
@@ -62,7 +62,7 @@ def synthetic_provenance(seed: int, per_pair: int = 2, n: int = 5, k: int = 5):
     rows += [[P.WINDOW_CORNER, w, -1, -1, -1, -1, -1] for w in range(k)]
     for ta in LINE_TYPES:
         for tb in LINE_TYPES:
-            if ta in AXIS_LINES and tb in AXIS_LINES and (ta in (P.GRID_X, P.CELL_X)) == (tb in (P.GRID_X, P.CELL_X)):
+            if {ta, tb} <= X_LINES or {ta, tb} <= Y_LINES:
                 continue  # parallel
             made = 0
             while made < per_pair:

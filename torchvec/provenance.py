@@ -106,23 +106,19 @@ def _lines(kind_type, a, b, triangles, window, grid):
         planes = depth_planes(triangles)
         d = planes[a[m]] - planes[b[m]]  # (a_i - a_k) x + (b_i - b_k) y + (c_i - c_k) = 0
         out = out.index_put((m.nonzero().squeeze(1),), d)
-    for t, axis in ((GRID_X, 0), (GRID_Y, 1)):
+    # Axis-parallel lines x = coord (axis 0) or y = coord (axis 1), constants.
+    for t, axis in ((GRID_X, 0), (GRID_Y, 1), (CELL_X, 0), (CELL_Y, 1)):
         m = kind_type == t
         if m.any():
-            if grid is None:
+            if t in (CELL_X, CELL_Y):
+                coord = a[m].to(dtype) * CELL_SCALE
+            elif grid is None:
                 raise ValueError("provenance holds pixel-grid lines: pass grid=(x0, y0, dx, dy)")
-            origin, step = grid[axis], grid[2 + axis]
-            coord = origin + a[m].to(dtype) * step
+            else:
+                coord = grid[axis] + a[m].to(dtype) * grid[2 + axis]
             coeff = torch.zeros(coord.shape[0], 3, dtype=dtype, device=triangles.device)
             coeff[:, axis] = 1.0
             coeff[:, 2] = -coord
-            out = out.index_put((m.nonzero().squeeze(1),), coeff)
-    for t, axis in ((CELL_X, 0), (CELL_Y, 1)):
-        m = kind_type == t
-        if m.any():
-            coeff = torch.zeros(int(m.sum()), 3, dtype=dtype, device=triangles.device)
-            coeff[:, axis] = 1.0
-            coeff[:, 2] = -a[m].to(dtype) * CELL_SCALE
             out = out.index_put((m.nonzero().squeeze(1),), coeff)
     return out
 

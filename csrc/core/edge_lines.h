@@ -21,12 +21,12 @@ class EdgeLines {
   // has line id 3t + e, window edge w (from corner w to corner w+1) has line id 3n + w.
   // Both arrays must outlive the next reset.
   void reset(const double* tri, std::int64_t n, const std::vector<Point>& window);
-  // The id every line of `line`'s class maps to: the first edge of the class asked for,
-  // or the window edge it lies on. Only equality of ids means anything. Ids from 3n on
-  // (window edges, the engine's own lines) are their own class.
   // Fetch what canonical() will read for the edges of triangle t (its table slots are
   // at random: a cache miss each).
   void prefetch(std::int64_t t) const;
+  // The id every line of `line`'s class maps to: the first edge of the class asked for,
+  // or the window edge it lies on. Only equality of ids means anything. Ids from 3n on
+  // (window edges, the engine's own lines) are their own class.
   std::int32_t canonical(std::int32_t line) {
     if (line >= 3 * n_) return line;
     const std::int32_t c = canon_[std::size_t(line)];

@@ -145,7 +145,7 @@ const char* check_line(const std::int64_t* l, const RebuildInputs& in) {
       return in.grid ? nullptr : "provenance holds pixel-grid lines: pass grid=(x0, y0, dx, dy)";
     case kCellX:
     case kCellY:
-      return std::llabs(a) > (std::int64_t(1) << 32) ? "a CELL line lies outside the guard box" : nullptr;
+      return std::llabs(a) > i64(kGuard * kScale) ? "a CELL line lies outside the guard box" : nullptr;
     default:
       return "unknown line type";
   }

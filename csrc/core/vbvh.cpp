@@ -20,15 +20,7 @@ Box join(const Box& a, const Box& b) {
 }
 }  // namespace
 
-void Vbvh::reset(Ring window, double window_zmax, int background_cells, int cover_cells) {
-  const Box area = bounds(window);
-  std::vector<Ring> uncovered(1);
-  uncovered[0] = std::move(window);
-  reset(uncovered, area, window_zmax, background_cells, cover_cells);
-}
-
-void Vbvh::reset(std::vector<Ring>& uncovered, const Box& area, double window_zmax, int background_cells,
-                 int cover_cells) {
+void Vbvh::clear(const Box& area, int background_cells, int cover_cells) {
   nodes_.clear();
   polys_.clear();
   free_nodes_.clear();
@@ -36,6 +28,16 @@ void Vbvh::reset(std::vector<Ring>& uncovered, const Box& area, double window_zm
   root_ = kNoRoot;
   background_in_tree_ = background_cells == 0;
   background_.reset(area, std::max(background_cells, 1), cover_cells);
+}
+
+void Vbvh::reset(Ring window, double window_zmax, int background_cells, int cover_cells) {
+  clear(bounds(window), background_cells, cover_cells);
+  place(new_poly(VisiblePolygon{std::move(window), -1, -1, window_zmax}));
+}
+
+void Vbvh::reset(std::vector<Ring>& uncovered, const Box& area, double window_zmax, int background_cells,
+                 int cover_cells) {
+  clear(area, background_cells, cover_cells);
   for (Ring& r : uncovered) place(new_poly(VisiblePolygon{std::move(r), -1, -1, window_zmax}));
 }
 

@@ -92,6 +92,8 @@ class Vbvh {
   bool alive(std::int32_t poly) const { return polys_[poly].node >= 0; }
 
  private:
+  // Empty the tree and the background grid over `area` (see reset).
+  void clear(const Box& area, int background_cells, int cover_cells);
   std::int32_t new_node();
   std::int32_t new_poly(VisiblePolygon&& p);
   // Make `ref` (a node, or ~polygon) child `slot` of `parent` (-1: the root), with its box.

@@ -122,8 +122,9 @@ void Vectorizer::split_into_cells(const Ring& win, int cells, std::vector<Ring>&
   for (std::size_t i = 0; i < xs.size(); ++i) lx[i] = line_at(0, xs[i], i == 0 || i + 1 == xs.size());
   for (std::size_t i = 0; i < ys.size(); ++i) ly[i] = line_at(1, ys[i], i == 0 || i + 1 == ys.size());
   // The window is its box when all four sides are window lines: nothing to clip.
-  const bool is_box = k_ == 4 && lx.front() < 3 * n_ + k_ && lx.back() < 3 * n_ + k_ && ly.front() < 3 * n_ + k_ &&
-                      ly.back() < 3 * n_ + k_;
+  auto window_edge = [&](std::int32_t line) { return line < 3 * n_ + k_; };  // cell lines come after
+  const bool is_box =
+      k_ == 4 && window_edge(lx.front()) && window_edge(lx.back()) && window_edge(ly.front()) && window_edge(ly.back());
   const std::size_t nx = xs.size(), ny = ys.size();
   std::vector<std::int32_t> corner(nx * ny);  // crossings, made once for the cells around them
   for (std::size_t r = 0; r < ny; ++r)
