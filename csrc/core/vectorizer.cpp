@@ -67,11 +67,13 @@ void Vectorizer::reset(const double* window, int num_corners, const double* tria
   // triangles; 16 and 64 within a few per cent): a beam's grid costs little next to the
   // beam, and a big beam's queries read a few short lists. The depth bound's cells are
   // twice as fine: it is one number per cell, and finer bounds skip more tree queries.
-  // Small beams (the primary renderer's tiles) keep the uncovered window in the tree:
-  // there its slivers are few, and the grid's upkeep cost more than it saved. So does
-  // insertion in index order (mesh or random order: the grid measured 10-25% slower on
-  // the dragon), which covers the window evenly all along, so its lists stay long.
-  constexpr std::int64_t kGridFrom = 1 << 15;  // triangles; at 25k the tree is 2% faster
+  // Beams of fewer than kGridFrom triangles keep the uncovered window in the tree: there
+  // its slivers are few. Since the window starts split into cells, the grid pays from
+  // about a thousand triangles (dragon in one beam, engine alone: 1.5k 1.06x, 3k 1.15x,
+  // 6k-25k 1.2-1.3x faster than the tree; primary tiles and shadow beams unchanged).
+  // Insertion in index order keeps the tree too (mesh or random order: the grid measured
+  // 10-25% slower on the dragon): it covers the window evenly all along, so lists stay long.
+  constexpr std::int64_t kGridFrom = 1 << 10;  // triangles
   const int cells = int(std::clamp(std::sqrt(double(n_) / 32.0), 1.0, 256.0));
   const bool grid = n_ >= kGridFrom && opt_.depth_order;
   if (grid && opt_.split_uncovered) {
