@@ -680,6 +680,45 @@ def test_subtraction_on_the_spot_cow_matches_the_full_engine():
     assert torch.allclose(e_culled, e_full, rtol=0, atol=1e-11), (e_culled - e_full).abs().max()
 
 
+def _patterned_light(k, z):
+    """A k x k grid of quads over [-1, 1]^2 at height z, front side down: 2 k^2 faces."""
+    cuts = np.linspace(-1.0, 1.0, k + 1)
+    return torch.cat([quad(cuts[i], cuts[i + 1], cuts[j], cuts[j + 1], z) for i in range(k) for j in range(k)])
+
+
+@pytest.mark.parametrize("light_kind", ["quad", "fan", "grid", "overlapping"])
+def test_subtraction_start_with_many_or_overlapping_light_faces(light_kind):
+    # Subtraction starts from the light's faces: hung as they are when they are few and
+    # disjoint (Vectorizer::place_disjoint), inserted otherwise (more than 8 of them, or
+    # two overlapping in the light's plane: then they count once). Each way the visible
+    # light matches the full engine's, and an unoccluded point sees the whole rectangle.
+    z = 2.0
+    if light_kind == "quad":
+        light = quad(-1, 1, -1, 1, z)
+    elif light_kind == "fan":  # four faces around the centre
+        c, corners = [0.0, 0.0, z], [[-1.0, -1.0, z], [1.0, -1.0, z], [1.0, 1.0, z], [-1.0, 1.0, z]]
+        light = torch.tensor([[c, corners[(i + 1) % 4], corners[i]] for i in range(4)], dtype=F64)
+    elif light_kind == "grid":
+        light = _patterned_light(3, z)  # 18 faces
+    else:  # the quad, and a face over part of it
+        light = torch.cat([quad(-1, 1, -1, 1, z), torch.tensor([[[-0.5, -0.5, z], [0.5, 0.5, z], [0.5, -0.5, z]]],
+                                                                   dtype=F64)])
+    occluder = torch.tensor([[[-0.3, -0.3, 1.0], [0.4, -0.2, 1.0], [0.0, 0.4, 1.0]]], dtype=F64)
+    tris = torch.cat([light, occluder])
+    emitter = torch.tensor([0] * light.shape[0] + [-1])
+    rng = np.random.default_rng(5)
+    n = 16
+    pts = torch.tensor(np.c_[rng.uniform(-0.6, 0.6, (n, 2)), np.zeros(n)], dtype=F64)
+    pts[0] = torch.tensor([3.0, 3.0, 0.0], dtype=F64)  # beside the light: the occluder is not in the way
+    nrm = torch.tensor([UP], dtype=F64).expand(n, 3).contiguous()
+    own = torch.full((n,), -1)
+    e_fast, _ = _per_point(visible_light_polygons(tris, emitter, pts, nrm, own), nrm, n)
+    e_full, _ = _per_point(visible_light_polygons(tris, emitter, pts, nrm, own, subtract=False), nrm, n)
+    assert torch.allclose(e_fast, e_full, rtol=0, atol=1e-13), (e_fast - e_full).abs().max()
+    assert abs(float(e_fast[0]) - rectangle_form_factor(-4.0, -2.0, -4.0, -2.0, z)) < 1e-12
+    assert float(e_fast[1:].max()) < 0.999 * rectangle_form_factor(-1.0, 1.0, -1.0, 1.0, z)  # shadowed
+
+
 def test_subtraction_falls_back_where_depths_matter():
     # A light that is not planar (two faces folded along a crease) and an occluder crossing
     # a planar light's plane: the default gives what the full engine gives, and both agree

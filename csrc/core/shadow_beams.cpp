@@ -598,6 +598,7 @@ struct BeamScratch {
   std::vector<char> whole_occluder;
   std::vector<std::int64_t> face;
   std::vector<std::pair<double, std::int64_t>> keyed;
+  std::vector<std::int64_t> light_pieces;
   CoverGrid cover_grid;
   // Traced mode.
   SceneBvhScratch bvh;
@@ -875,8 +876,14 @@ void run_beam(const ShadowInputs& in, const ShadowBeams& beams, std::int64_t bi,
   if (subtracting) {
     // Every occluder lies wholly in front of the light's plane: the visible light is the
     // light minus the occluders' union, whatever their depths.
+    std::vector<std::int64_t>& light = ts.light_pieces;
+    light.clear();
     for (std::int64_t i = 0; i < n; ++i)
-      if (role[i] == kRoleLight) engine.insert(i);
+      if (role[i] == kRoleLight) light.push_back(i);
+    // Disjoint faces (a quad light's two triangles) are hung as they are: inserting them
+    // took 7% of a beam under the spot cow.
+    if (!engine.place_disjoint(light.data(), light.size()))
+      for (const std::int64_t i : light) engine.insert(i);
     engine.drop_uncovered();
     // Cut out the occluders that are not regular first: they may empty the light.
     for (const std::int64_t i : order) {

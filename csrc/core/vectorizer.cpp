@@ -977,6 +977,51 @@ void Vectorizer::drop_uncovered() {
   for (const std::int32_t id : ids) tree_.remove(id);
 }
 
+namespace {
+// Convex counter-clockwise rings a and b share no interior: some edge of one has the
+// other wholly on its outer side or on its line.
+bool rings_apart(const Ring& a, const Ring& b) {
+  auto outside_some_edge = [](const Ring& r, const Ring& o) {
+    const std::size_t n = r.size();
+    for (std::size_t i = 0; i < n; ++i) {
+      const Point& e0 = r[i].p;
+      const Point& e1 = r[i + 1 == n ? 0 : i + 1].p;
+      bool all_out = true;
+      for (const Vertex& v : o) all_out = all_out && cross(e0, e1, v.p) <= 0;
+      if (all_out) return true;
+    }
+    return false;
+  };
+  return outside_some_edge(a, b) || outside_some_edge(b, a);
+}
+}  // namespace
+
+bool Vectorizer::place_disjoint(const std::int64_t* ids, std::size_t count) {
+  constexpr std::size_t kMaxPlaced = 8;
+  const std::vector<VisiblePolygon>& polys = tree_.polygons();
+  if (count == 0 || count > kMaxPlaced || polys.size() != 1 || polys[0].owner >= 0 ||
+      polys[0].node != Vbvh::kTreeRoot)
+    return false;
+  std::vector<VisiblePolygon>& pieces = w_.pieces;
+  pieces.clear();
+  for (std::size_t i = 0; i < count; ++i) {
+    Ring& r = w_.tri;
+    // Degenerate after rounding: insert would drop it too.
+    if (!fixed_point_polygon(ids[i], r)) continue;
+    for (const VisiblePolygon& other : pieces)
+      if (!rings_apart(r, other.ring)) return false;
+    const std::int32_t t = std::int32_t(ids[i]);
+    const double zmax = ring_zmax(t, r);
+    pieces.push_back(VisiblePolygon{std::move(r), t, -1, zmax});
+  }
+  if (pieces.empty()) {
+    tree_.remove(0);
+  } else {
+    tree_.replace(0, pieces);
+  }
+  return true;
+}
+
 void Vectorizer::subtract(std::int64_t t64) {
   if (empty()) return;
   const std::int32_t t = std::int32_t(t64);
@@ -1052,16 +1097,18 @@ bool Vectorizer::cut_along(std::int64_t t64, int e) {
   tree_.query(Box{std::min(a.x, b.x), std::min(a.y, b.y), std::max(a.x, b.x), std::max(a.y, b.y)}, -kInf, leaves);
   for (const std::int32_t leaf : leaves) {
     const VisiblePolygon& host = tree_.poly(leaf);
-    if (classify_against(host.ring, a, b, line, w_.s, w_.c) != 0) continue;
-    // The line crosses the host: the segment does unless both its ends lie on the outer
-    // side of one host edge (touching is not crossing). With the line's own test above,
-    // these are the separating axes of a convex polygon and a segment. A segment that
-    // enters by at most kGrazeUnits counts as apart too: it runs along that host edge,
-    // which an earlier cut along a nearly collinear edge made (a mesh edge split at its
-    // midpoint, seen along a silhouette). Cutting there only splits off a sliver along the
-    // segment (ideal_sides keeps its vertices sound): under the subdivided cow, 18% more
-    // light vertices without this test. Not cutting leaves the host a sliver kGrazeUnits
-    // wide along the segment on the wrong side.
+    // The segment crosses the host when its line does and its ends do not both lie on the
+    // outer side of one host edge (touching is not crossing): with the line's own test,
+    // these are the separating axes of a convex polygon and a segment. The host's edges
+    // go first: they are a few integer products, the line's test reads edge classes and
+    // exact sides, and 70% of the hosts a shadow beam's cut meets (under the spot cow)
+    // are apart from the segment though its line crosses them.
+    // A segment that enters by at most kGrazeUnits counts as apart too: it runs along
+    // that host edge, which an earlier cut along a nearly collinear edge made (a mesh edge
+    // split at its midpoint, seen along a silhouette). Cutting there only splits off a
+    // sliver along the segment (ideal_sides keeps its vertices sound): under the
+    // subdivided cow, 18% more light vertices without this test. Not cutting leaves the
+    // host a sliver kGrazeUnits wide along the segment on the wrong side.
     constexpr double kGrazeUnits = 4.0;
     const std::size_t nh = host.ring.size();
     bool apart = false;
@@ -1077,7 +1124,7 @@ bool Vectorizer::cut_along(std::int64_t t64, int e) {
         apart = double(ca) <= reach && double(cb) <= reach;
       }
     }
-    if (apart) continue;
+    if (apart || classify_against(host.ring, a, b, line, w_.s, w_.c) != 0) continue;
     const std::int32_t owner = host.owner;
     split_exact(host.ring, w_.s, w_.c, line, w_.left, w_.right,
                 [&](std::int32_t edge, Point& x) { return snap(add_crossing(edge, line), x); });

@@ -67,6 +67,14 @@ class Vectorizer {
   // test, and removes what it covers, so hidden occluders find an emptier tree and a
   // fully occluded light ends with an empty one. Any order gives the same result.
   void drop_uncovered();
+  // The light's faces without insertion: right after reset, hangs `count` triangles (at
+  // most 8) in place of the uncovered window, each as its rounded polygon clipped to the
+  // window, when no two of those overlap (exact separating edges): the polygons that
+  // inserting them and drop_uncovered() would leave, at a fraction of the cost (a
+  // shadow beam's light is two triangles that share an edge). Returns false, changing
+  // nothing, when two overlap or the tree holds more than the window (grid mode): the
+  // caller inserts them.
+  bool place_disjoint(const std::int64_t* triangles, std::size_t count);
   void subtract(std::int64_t triangle);
   // Cutting without removing (shadow beams whose occluders have a face-neighbour table):
   // splits every polygon left whose interior the segment of triangle t's edge e crosses
