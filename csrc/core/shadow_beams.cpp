@@ -642,6 +642,10 @@ void run_beam(const ShadowInputs& in, const ShadowBeams& beams, std::int64_t bi,
   const double* win = &beams.hull[2 * kMaxWindowHull * bi];
   const int k = int(beams.hull_size[bi]);
 
+  // Traced mode, the tree's frustum through the window's hull: every candidate meets the
+  // frustum (to the tree's margin), and what a piece keeps of it lies beyond the near
+  // plane, so its projection meets the window and the separating-axes test is skipped.
+  bool met_hull = tracer.bvh != nullptr;
   // Whole faces whose projection misses the window (occluder_outline: harmless partners).
   std::vector<std::int64_t>& missed = ts.missed;
   missed.clear();
@@ -664,7 +668,7 @@ void run_beam(const ShadowInputs& in, const ShadowBeams& beams, std::int64_t bi,
     // so a triangle beside that square misses it (the common case, and a cheap test).
     const double x0 = std::min({xyz[0][0], xyz[1][0], xyz[2][0]}), x1 = std::max({xyz[0][0], xyz[1][0], xyz[2][0]});
     const double y0 = std::min({xyz[0][1], xyz[1][1], xyz[2][1]}), y1 = std::max({xyz[0][1], xyz[1][1], xyz[2][1]});
-    if (x1 < -1.0 || x0 > 1.0 || y1 < -1.0 || y0 > 1.0 || separated(xyz, win, k)) return false;
+    if (x1 < -1.0 || x0 > 1.0 || y1 < -1.0 || y0 > 1.0 || (!met_hull && separated(xyz, win, k))) return false;
     // Element by element: a range insert of 3 doubles is a call into libc's memmove.
     const std::size_t at = tri.size();
     tri.resize(at + 9);
@@ -710,6 +714,7 @@ void run_beam(const ShadowInputs& in, const ShadowBeams& beams, std::int64_t bi,
     const std::size_t start = out.size();
     if (tracer.bvh->query_one(frustum, behind, out, ts.bvh).empty()) return true;
     out.resize(start);
+    met_hull = false;
     double box[12];
     const double bx[4] = {-1.0, 1.0, 1.0, -1.0}, by[4] = {-1.0, -1.0, 1.0, 1.0};
     for (int w = 0; w < 4; ++w) window_corner(bx[w], by[w], box + 3 * w);
