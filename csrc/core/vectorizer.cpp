@@ -1004,12 +1004,19 @@ bool Vectorizer::place_disjoint(const std::int64_t* ids, std::size_t count) {
     return false;
   std::vector<VisiblePolygon>& pieces = w_.pieces;
   pieces.clear();
+  // Clipping to the window records crossings: forget them if the faces are inserted instead.
+  const std::size_t prov_mark = extra_provs_.size(), line_mark = extra_lines_.size();
   for (std::size_t i = 0; i < count; ++i) {
     Ring& r = w_.tri;
     // Degenerate after rounding: insert would drop it too.
     if (!fixed_point_polygon(ids[i], r)) continue;
-    for (const VisiblePolygon& other : pieces)
-      if (!rings_apart(r, other.ring)) return false;
+    for (const VisiblePolygon& other : pieces) {
+      if (!rings_apart(r, other.ring)) {
+        extra_provs_.resize(prov_mark);
+        extra_lines_.resize(line_mark);
+        return false;
+      }
+    }
     const std::int32_t t = std::int32_t(ids[i]);
     const double zmax = ring_zmax(t, r);
     pieces.push_back(VisiblePolygon{std::move(r), t, -1, zmax});

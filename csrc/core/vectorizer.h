@@ -70,7 +70,8 @@ class Vectorizer {
   // The light's faces without insertion: right after reset, hangs `count` triangles (at
   // most 8) in place of the uncovered window, each as its rounded polygon clipped to the
   // window, when no two of those overlap (exact separating edges): the polygons that
-  // inserting them and drop_uncovered() would leave, at a fraction of the cost (a
+  // inserting them and drop_uncovered() would leave (a corner two faces share may name
+  // the other face's corner there, at the same point), at a fraction of the cost (a
   // shadow beam's light is two triangles that share an edge). Returns false, changing
   // nothing, when two overlap or the tree holds more than the window (grid mode): the
   // caller inserts them.
