@@ -944,10 +944,29 @@ void Vectorizer::edge_cuts(std::int32_t t, const Ring& tri) {
   }
 }
 
+namespace {
+// Some edge of the convex counter-clockwise ring r has all of ring o on its outer side or
+// on its line.
+bool some_edge_separates(const Ring& r, const Ring& o) {
+  const std::size_t n = r.size();
+  for (std::size_t i = 0; i < n; ++i) {
+    const Point& a = r[i].p;
+    const Point& b = r[i + 1 == n ? 0 : i + 1].p;
+    bool all_out = true;
+    for (std::size_t j = 0; j < o.size() && all_out; ++j) all_out = cross(a, b, o[j].p) <= 0;
+    if (all_out) return true;
+  }
+  return false;
+}
+
+// Convex counter-clockwise rings a and b share no interior.
+bool rings_apart(const Ring& a, const Ring& b) { return some_edge_separates(a, b) || some_edge_separates(b, a); }
+}  // namespace
+
 bool Vectorizer::separated_from(const Ring& host, const Ring& tri) const {
   // The triangle's cut lines first, then the host's own edges: a host near a corner of
   // the triangle is often cut off by none of the triangle's edges alone.
-  const std::size_t nt = tri.size(), nh = host.size();
+  const std::size_t nt = tri.size();
   for (std::size_t j = 0; j < nt; ++j) {
     bool all_right = true;
     for (const Vertex& v : host) {
@@ -958,14 +977,7 @@ bool Vectorizer::separated_from(const Ring& host, const Ring& tri) const {
     }
     if (all_right) return true;
   }
-  for (std::size_t i = 0; i < nh; ++i) {
-    const Point& a = host[i].p;
-    const Point& b = host[i + 1 == nh ? 0 : i + 1].p;
-    bool all_right = true;
-    for (std::size_t j = 0; j < nt && all_right; ++j) all_right = cross(a, b, tri[j].p) <= 0;
-    if (all_right) return true;
-  }
-  return false;
+  return some_edge_separates(host, tri);
 }
 
 void Vectorizer::drop_uncovered() {
@@ -976,25 +988,6 @@ void Vectorizer::drop_uncovered() {
     if (polys[i].node >= 0 && polys[i].owner < 0) ids.push_back(std::int32_t(i));
   for (const std::int32_t id : ids) tree_.remove(id);
 }
-
-namespace {
-// Convex counter-clockwise rings a and b share no interior: some edge of one has the
-// other wholly on its outer side or on its line.
-bool rings_apart(const Ring& a, const Ring& b) {
-  auto outside_some_edge = [](const Ring& r, const Ring& o) {
-    const std::size_t n = r.size();
-    for (std::size_t i = 0; i < n; ++i) {
-      const Point& e0 = r[i].p;
-      const Point& e1 = r[i + 1 == n ? 0 : i + 1].p;
-      bool all_out = true;
-      for (const Vertex& v : o) all_out = all_out && cross(e0, e1, v.p) <= 0;
-      if (all_out) return true;
-    }
-    return false;
-  };
-  return outside_some_edge(a, b) || outside_some_edge(b, a);
-}
-}  // namespace
 
 bool Vectorizer::place_disjoint(const std::int64_t* ids, std::size_t count) {
   constexpr std::size_t kMaxPlaced = 8;
