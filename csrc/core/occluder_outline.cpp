@@ -14,6 +14,15 @@ int fixed_winding(const double* xyz, Point* corners) {
   return orient(corners[0], corners[1], corners[2]);
 }
 
+CoverTriangle cover_triangle(const Point* corners, int winding) {
+  CoverTriangle t;
+  for (int j = 0; j < 3; ++j) t.c[j] = Point{3 * corners[j].x, 3 * corners[j].y};
+  t.x0 = std::min({t.c[0].x, t.c[1].x, t.c[2].x}), t.x1 = std::max({t.c[0].x, t.c[1].x, t.c[2].x});
+  t.y0 = std::min({t.c[0].y, t.c[1].y, t.c[2].y}), t.y1 = std::max({t.c[0].y, t.c[1].y, t.c[2].y});
+  t.winding = winding;
+  return t;
+}
+
 void occluder_outline(const OutlineInput& in, OccluderOutline& out) {
   // face -> its regular piece in this beam, -1, or kMissesWindow.
   constexpr std::int32_t kMissesWindow = -2;
@@ -41,16 +50,12 @@ void occluder_outline(const OutlineInput& in, OccluderOutline& out) {
     unsigned char cuts = 0;
     for (int j = 0; j < 3; ++j) {
       const std::int32_t g = nb[j] < 0 ? -1 : slot[std::size_t(nb[j])];
-      const bool partner = g == kMissesWindow || (g >= 0 && winding[std::size_t(g)] == winding[i]);
+      const bool partner = g == kMissesWindow || (g >= 0 && winding[std::size_t(g)] == winding[i]) ||
+                           (g == -1 && nb[j] >= 0 && in.settled && in.settled(in.settled_context, nb[j]) == winding[i]);
       if (!partner) cuts |= static_cast<unsigned char>(1u << j);
     }
     out.cut_edges[i] = cuts;
-    CoverTriangle t;
-    for (int j = 0; j < 3; ++j) t.c[j] = Point{3 * corners[3 * i + j].x, 3 * corners[3 * i + j].y};
-    t.x0 = std::min({t.c[0].x, t.c[1].x, t.c[2].x}), t.x1 = std::max({t.c[0].x, t.c[1].x, t.c[2].x});
-    t.y0 = std::min({t.c[0].y, t.c[1].y, t.c[2].y}), t.y1 = std::max({t.c[0].y, t.c[1].y, t.c[2].y});
-    t.winding = winding[i];
-    out.cover.push_back(t);
+    out.cover.push_back(cover_triangle(&corners[3 * i], winding[i]));
   }
   for (std::size_t i = 0; i < n; ++i)
     if (winding[i] != 0) slot[std::size_t(in.face[i])] = -1;

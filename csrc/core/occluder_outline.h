@@ -47,6 +47,9 @@ struct CoverTriangle {
   }
 };
 
+// The cover triangle of rounded corners with their (nonzero) winding.
+CoverTriangle cover_triangle(const Point* corners, int winding);
+
 // Winding (+1 / -1) of a projected triangle (x, y, depth rows) with its corners rounded as
 // the engine rounds them (`corners`), or 0: degenerate after rounding, or reaching past the
 // guard box (the engine clips it in double first, so its corners are not these).
@@ -61,6 +64,10 @@ struct OutlineInput {
   const double* xyz = nullptr;               // [n][3][3]: projected corners (x, y, depth)
   std::size_t count = 0;                     // n
   const std::vector<std::int64_t>* missed = nullptr;  // whole faces whose projection misses the window
+  // Faces that are regular occluders of the beam without being pieces (settled_nodes.h):
+  // settled(context, face) is their winding, 0 for other faces; nullptr: none.
+  int (*settled)(const void* context, std::int64_t face) = nullptr;
+  const void* settled_context = nullptr;
 };
 
 struct OccluderOutline {

@@ -345,7 +345,7 @@ bool triangle_test(const double* t, const Frustum& f, std::uint64_t mask) {
 // Appends the triangles meeting frustum f (less those `cull` leaves out) in traversal order.
 void traverse(const std::vector<SceneBvhNode>& nodes, const std::vector<std::int32_t>& prim,
               const std::vector<double>& tri, const Frustum& f, const BehindCull* cull, std::vector<std::int64_t>& hits,
-              SceneBvhScratch& scratch) {
+              SceneBvhScratch& scratch, const NodeFilter* filter) {
   const bool culling = cull && cull->mesh && cull->drops;
   auto& stack = scratch.stack;
   stack.clear();
@@ -355,6 +355,14 @@ void traverse(const std::vector<SceneBvhNode>& nodes, const std::vector<std::int
     stack.pop_back();
     const SceneBvhNode& node = nodes[ni];
     if (!box_test(node, f, mask)) continue;
+    if (filter) {
+      const NodeFilter::Verdict verdict = filter->classify(filter->context, ni);
+      if (verdict == NodeFilter::kLeaveOut) continue;
+      if (verdict == NodeFilter::kTake) {
+        filter->taken->push_back(ni);
+        continue;
+      }
+    }
     if (node.count == 0) {
       stack.emplace_back(node.first + 1, mask);
       stack.emplace_back(node.first, mask);
@@ -374,12 +382,12 @@ void traverse(const std::vector<SceneBvhNode>& nodes, const std::vector<std::int
 }  // namespace
 
 std::string SceneBvh::query_one(const BeamBatch& beam, const BehindCull* cull, std::vector<std::int64_t>& hits,
-                                SceneBvhScratch& scratch) const {
+                                SceneBvhScratch& scratch, const NodeFilter* filter) const {
   if (beam.count != 1 || beam.k < 3 || beam.k > kMaxWindowCorners) return "query_one needs one beam of 3 to 62 corners";
   if (nodes_.empty()) return "query on a scene BVH that was never built";
   Frustum f;
   std::string err = make_frustum(beam, 0, center_, radius_, f);
-  if (err.empty()) traverse(nodes_, prim_, tri_, f, cull, hits, scratch);
+  if (err.empty()) traverse(nodes_, prim_, tri_, f, cull, hits, scratch, filter);
   return err;
 }
 
@@ -564,7 +572,7 @@ void SceneBvh::query(const BeamBatch& beams, FrustumHits& out) const {
         break;
       }
       const std::size_t start = hits.size();
-      traverse(nodes_, prim_, tri_, f, nullptr, hits, scratch);
+      traverse(nodes_, prim_, tri_, f, nullptr, hits, scratch, nullptr);
       std::sort(hits.begin() + std::ptrdiff_t(start), hits.end());
       counts.push_back(std::int64_t(hits.size() - start));
     }

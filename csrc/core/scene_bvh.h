@@ -74,6 +74,17 @@ struct BehindCull {
   const void* context = nullptr;
 };
 
+// Lets one query settle whole subtrees (shadow_beams.cpp: the inside of an occluder's
+// surface, which needs none of its triangles read). Asked for every node whose box meets
+// the frustum, before its children or triangles: kDescend goes on as usual, kLeaveOut
+// drops the subtree, kTake appends the node's index to `taken` instead of its triangles.
+struct NodeFilter {
+  enum Verdict { kDescend = 0, kLeaveOut = 1, kTake = 2 };
+  Verdict (*classify)(void* context, std::int32_t node) = nullptr;
+  void* context = nullptr;
+  std::vector<std::int32_t>* taken = nullptr;
+};
+
 // Traversal scratch of one thread (query_one, segment_leaves).
 struct SceneBvhScratch {
   std::vector<std::pair<std::int32_t, std::uint64_t>> stack;
@@ -97,9 +108,9 @@ class SceneBvh {
   // Beam 0 of `beam` alone, on the calling thread, for callers that run their own loop
   // over beams: its triangles are appended to `hits` in traversal order (not sorted),
   // less those `cull` leaves out (nullptr: none). Returns the error query() would throw
-  // for this beam, or an empty string.
+  // for this beam, or an empty string. `filter` (nullptr: none) may settle subtrees.
   std::string query_one(const BeamBatch& beam, const BehindCull* cull, std::vector<std::int64_t>& hits,
-                        SceneBvhScratch& scratch) const;
+                        SceneBvhScratch& scratch, const NodeFilter* filter = nullptr) const;
 
   // Appends the triangles of every leaf whose box, grown by `margin` on every side, meets
   // the segment origin + t dir, 0 <= t <= tmax: every triangle that passes within `margin`

@@ -13,6 +13,7 @@
 #include "occluder_outline.h"
 #include "provenance.h"
 #include "scene_bvh.h"
+#include "settled_nodes.h"
 #include "vectorizer.h"
 
 #ifdef TORCHVEC_WITH_OPENMP
@@ -316,14 +317,21 @@ constexpr signed char kRoleLight = 1, kRoleOccluder = 0, kRoleBehind = -1;
 // A vertex within this fraction of the light's distance from its plane lies on it.
 constexpr double kOnLightPlaneRelative = 1e-9;
 
+// The light's plane as planar_light_roles found it, relative to the point: the point's
+// side is where sign (normal . x - offset) > 0, and within tol of 0 lies on the plane.
+struct LightSide {
+  double normal[3], offset, sign, tol;
+};
+
 // When the light's front faces in the beam (labels > 0) lie in one plane and every other
 // piece lies wholly on the point's side of it (then it hides the light wherever it
 // covers it: kRoleOccluder) or wholly on or behind it (it hides nothing: kRoleBehind),
 // fills `role` and returns true. Returns false when the light is not planar or a piece
 // crosses its plane: then depths decide, and the caller runs the full engine. A piece
 // lying in the light's plane (a light set flush into a ceiling) does not hide it.
+// `plane` receives the plane the roles were found with.
 bool planar_light_roles(const std::vector<std::int64_t>& labels, const std::vector<double>& rel,
-                        std::vector<signed char>& role) {
+                        std::vector<signed char>& role, LightSide& plane) {
   const std::size_t n = labels.size();
   std::size_t first = n;
   double scale = 0.0;
@@ -347,6 +355,7 @@ bool planar_light_roles(const std::vector<std::int64_t>& labels, const std::vect
   auto side = [&](const double* x) { return sign * (dot3(normal, x) - offset); };
   const double tol = kOnLightPlaneRelative * scale;
   if (!(sign * -offset > tol)) return false;
+  plane = LightSide{{normal[0], normal[1], normal[2]}, offset, sign, tol};
   role.assign(n, kRoleBehind);
   for (std::size_t i = 0; i < n; ++i) {
     double lo = std::numeric_limits<double>::infinity(), hi = -lo;
@@ -571,6 +580,7 @@ bool drops_mesh(const void* context, std::int64_t m) {
 // A beam that finds its own candidates in the scene BVH (shadow_beam_polygons_traced).
 struct Tracer {
   const SceneBvh* bvh = nullptr;
+  const SettledNodes* settled = nullptr;  // with neighbours and subtraction: subtrees a beam may settle
   const std::int64_t* cull_mesh = nullptr;  // [F]: in.closed, 0 for emitting faces (never left out)
 };
 
@@ -603,6 +613,10 @@ struct BeamScratch {
   // Traced mode.
   SceneBvhScratch bvh;
   std::vector<std::int64_t> hits, near_faces, ray_faces;
+  std::vector<std::int32_t> taken;     // nodes the main query settled
+  std::vector<signed char> taken_side;  // their sides
+  std::vector<SettledNode> settled;     // the same, sorted by first slot
+  std::vector<std::int32_t> settled_stack;
 };
 
 // Relative margin (of the scene's size and the point's distance from it) of the boxes
@@ -617,11 +631,47 @@ struct BeamResult {
   std::string error;  // traced mode: the scene BVH refused the beam's frustum
 };
 
+// What a beam's main query asks of each node (settled_nodes.h): leave out a far layer
+// that `rule` drops, settle a ring, or descend.
+struct SettleQuery {
+  const SettledNodes* nodes = nullptr;
+  const BeamView* view = nullptr;
+  const DropRule* rule = nullptr;  // nullptr: no far layer is left out
+  std::vector<signed char>* sides = nullptr;
+};
+
+NodeFilter::Verdict settle_node(void* context, std::int32_t node) {
+  const SettleQuery& q = *static_cast<const SettleQuery*>(context);
+  double min_cos;
+  const int side = q.nodes->side(node, *q.view, min_cos);
+  if (side == 0) return NodeFilter::kDescend;
+  // Every face of the node is seen from `side`, so the query's test of each face would
+  // leave them all out (the margin of side() dwarfs face_side's edge-on band).
+  const std::int64_t m = q.nodes->mesh(node);
+  if (q.rule && m != 0 && side == (m > 0 ? -1 : 1) && drops_mesh(q.rule, std::llabs(m))) return NodeFilter::kLeaveOut;
+  if (!q.nodes->settles(node, *q.view, min_cos)) return NodeFilter::kDescend;
+  q.sides->push_back(static_cast<signed char>(side));
+  return NodeFilter::kTake;
+}
+
+struct SettledLookup {
+  const SettledNodes* nodes;
+  const std::vector<SettledNode>* list;
+};
+
+int settled_winding(const void* context, std::int64_t face) {
+  const SettledLookup& s = *static_cast<const SettledLookup*>(context);
+  return SettledNodes::winding_of(*s.list, s.nodes->slot_of(face));
+}
+
 // One beam: candidates -> pieces -> engine -> light polygons.
-// hits / num_hits: the beam's candidates, or (tracer.bvh set) found here.
-void run_beam(const ShadowInputs& in, const ShadowBeams& beams, std::int64_t bi, const std::int64_t* hits,
-              std::int64_t num_hits, bool subtract, const LightPlanes& planes, const Tracer& tracer, BeamScratch& ts,
-              Vectorizer& engine, BeamResult& res) {
+// hits / num_hits: the beam's candidates, or (tracer.bvh set) found here. With `settle`,
+// the query may settle subtrees (settled_nodes.h); returns false when the beam then
+// turns out to need their faces after all (depths decide, or a ring reaches the light's
+// plane): nothing is written, and the caller runs it again without.
+bool run_beam_once(const ShadowInputs& in, const ShadowBeams& beams, std::int64_t bi, const std::int64_t* hits,
+                   std::int64_t num_hits, bool subtract, const LightPlanes& planes, const Tracer& tracer,
+                   bool settle, BeamScratch& ts, Vectorizer& engine, BeamResult& res) {
   std::vector<double>& tri = ts.tri;
   std::vector<std::int64_t>& labels = ts.labels;
   std::vector<Piece>& pieces = ts.pieces;
@@ -641,6 +691,12 @@ void run_beam(const ShadowInputs& in, const ShadowBeams& beams, std::int64_t bi,
   const std::int64_t own = in.own_face[s];
   const double* win = &beams.hull[2 * kMaxWindowHull * bi];
   const int k = int(beams.hull_size[bi]);
+  BeamView view;
+  view.p = p, view.u = u, view.v = v, view.a = a;
+  view.cx = cx, view.cy = cy, view.hx = hx, view.hy = hy, view.inv_hx = inv_hx, view.inv_hy = inv_hy;
+  view.near = near;
+  const bool settling = settle && tracer.settled && subtract && in.neighbors && planes.planar[std::size_t(l)];
+  ts.taken.clear(), ts.taken_side.clear(), ts.settled.clear();
 
   // Traced mode, the tree's frustum through the window's hull: every candidate meets the
   // frustum (to the tree's margin), and what a piece keeps of it lies beyond the near
@@ -652,13 +708,7 @@ void run_beam(const ShadowInputs& in, const ShadowBeams& beams, std::int64_t bi,
   // False when the piece misses the window.
   auto add_piece = [&](const Piece& pc, const double (*d)[3], std::int64_t label) -> bool {
     double xyz[3][3];
-    // One division per corner, reciprocals for the rest: divisions dominated this loop.
-    for (int j = 0; j < 3; ++j) {
-      const double w = 1.0 / dot3(a, d[j]);
-      xyz[j][0] = (dot3(u, d[j]) * w - cx) * inv_hx;
-      xyz[j][1] = (dot3(v, d[j]) * w - cy) * inv_hy;
-      xyz[j][2] = -w;
-    }
+    project_corners(view, d, xyz);
     const double e1x = xyz[1][0] - xyz[0][0], e1y = xyz[1][1] - xyz[0][1];
     const double e2x = xyz[2][0] - xyz[0][0], e2y = xyz[2][1] - xyz[0][1];
     const double area2 = std::fabs(e1x * e2y - e1y * e2x);
@@ -707,19 +757,21 @@ void run_beam(const ShadowInputs& in, const ShadowBeams& beams, std::int64_t bi,
     frustum.origins = p, frustum.axes = a, frustum.count = 1;
   }
   // One scene BVH query of the beam (far: its far distance, near: 0 for none).
-  auto query = [&](double query_near, double query_far, const BehindCull* behind, std::vector<std::int64_t>& out) {
+  auto query = [&](double query_near, double query_far, const BehindCull* behind, std::vector<std::int64_t>& out,
+                   const NodeFilter* filter) {
     frustum.near = &query_near;
     frustum.far = &query_far;
     frustum.windows = corners, frustum.k = k;
     const std::size_t start = out.size();
-    if (tracer.bvh->query_one(frustum, behind, out, ts.bvh).empty()) return true;
+    if (tracer.bvh->query_one(frustum, behind, out, ts.bvh, filter).empty()) return true;
     out.resize(start);
+    ts.taken.clear(), ts.taken_side.clear();
     met_hull = false;
     double box[12];
     const double bx[4] = {-1.0, 1.0, 1.0, -1.0}, by[4] = {-1.0, -1.0, 1.0, 1.0};
     for (int w = 0; w < 4; ++w) window_corner(bx[w], by[w], box + 3 * w);
     frustum.windows = box, frustum.k = 4;
-    res.error = tracer.bvh->query_one(frustum, behind, out, ts.bvh);
+    res.error = tracer.bvh->query_one(frustum, behind, out, ts.bvh, filter);
     return res.error.empty();
   };
   if (in.closed && planes.planar[std::size_t(l)]) {
@@ -745,7 +797,7 @@ void run_beam(const ShadowInputs& in, const ShadowBeams& beams, std::int64_t bi,
       rule = DropRule{&planes, l, point_side, &windings};
       if (tracer.bvh) {
         ts.near_faces.clear(), ts.ray_faces.clear();
-        if (!query(0.0, 2.0 * near, nullptr, ts.near_faces)) return;
+        if (!query(0.0, 2.0 * near, nullptr, ts.near_faces, nullptr)) return true;
         double to_center[3];
         sub3(p, tracer.bvh->scene_center(), to_center);
         const double margin = kAxisLeafMargin * (tracer.bvh->scene_radius() + norm3(to_center));
@@ -765,7 +817,12 @@ void run_beam(const ShadowInputs& in, const ShadowBeams& beams, std::int64_t bi,
     BehindCull behind;
     behind.mesh = tracer.cull_mesh, behind.drops = drops_mesh, behind.context = &rule;
     ts.hits.clear();
-    if (!query(near, beams.far[bi], counted ? &behind : nullptr, ts.hits)) return;
+    SettleQuery settle_query;
+    settle_query.nodes = tracer.settled, settle_query.view = &view;
+    settle_query.rule = counted ? &rule : nullptr, settle_query.sides = &ts.taken_side;
+    NodeFilter filter;
+    filter.classify = settle_node, filter.context = &settle_query, filter.taken = &ts.taken;
+    if (!query(near, beams.far[bi], counted ? &behind : nullptr, ts.hits, settling ? &filter : nullptr)) return true;
     hits = ts.hits.data();
     num_hits = std::int64_t(ts.hits.size());
   }
@@ -817,9 +874,54 @@ void run_beam(const ShadowInputs& in, const ShadowBeams& beams, std::int64_t bi,
     }
   }
   std::int64_t n = std::int64_t(labels.size());
-  if (n == 0) return;
+  if (n == 0) return true;
   std::vector<signed char>& role = ts.role;
-  const bool subtracting = subtract && planar_light_roles(labels, rel, role);
+  LightSide light_side;
+  const bool subtracting = subtract && planar_light_roles(labels, rel, role, light_side);
+  // Settled rings hold regular occluders only where they hide the light wholly.
+  std::vector<SettledNode>& settled = ts.settled;
+  if (!ts.taken.empty()) {
+    if (!subtracting) return false;
+    for (std::size_t t = 0; t < ts.taken.size(); ++t) {
+      if (!tracer.settled->ring_beyond(ts.taken[t], p, light_side.normal, light_side.offset, light_side.sign,
+                                       light_side.tol))
+        return false;
+      settled.push_back(tracer.settled->settled(ts.taken[t], ts.taken_side[t], view));
+    }
+    std::sort(settled.begin(), settled.end(),
+              [](const SettledNode& x, const SettledNode& y) { return x.begin < y.begin; });
+  }
+#ifdef TORCHVEC_VERIFY_SETTLED
+  // Development check (build with -DTORCHVEC_VERIFY_SETTLED): settled_nodes.h's bounds
+  // against each settled face and its neighbours.
+  for (const SettledNode& sn : settled) {
+    for (std::int32_t slot = sn.begin; slot < sn.end; ++slot) {
+      const std::int64_t f0 = tracer.bvh->order()[std::size_t(slot)];
+      const std::int64_t ring[4] = {f0, in.neighbors[3 * f0], in.neighbors[3 * f0 + 1], in.neighbors[3 * f0 + 2]};
+      for (const std::int64_t f : ring) {
+        const double* vf = in.triangles + 9 * f;
+        double d[3][3], xyz[3][3];
+        for (int j = 0; j < 3; ++j) {
+          sub3(vf + 3 * j, p, d[j]);
+          if (!(dot3(a, d[j]) >= near)) throw std::logic_error("settled face nearer than the near plane");
+          const double h = light_side.sign * (dot3(light_side.normal, d[j]) - light_side.offset);
+          if (!(h > light_side.tol)) throw std::logic_error("settled face not in front of the light");
+        }
+        if (face_side(vf, p) != sn.side) throw std::logic_error("settled face seen from the other side");
+        project_corners(view, d, xyz);
+        Point c[3];
+        if (fixed_winding(&xyz[0][0], c) != sn.side) throw std::logic_error("settled face winds otherwise");
+        const double e1x = xyz[1][0] - xyz[0][0], e1y = xyz[1][1] - xyz[0][1];
+        const double e2x = xyz[2][0] - xyz[0][0], e2y = xyz[2][1] - xyz[0][1];
+        const double area2 = std::fabs(e1x * e2y - e1y * e2x);
+        const double size2 = std::max(e1x * e1x + e1y * e1y, e2x * e2x + e2y * e2y);
+        if (!(area2 > kDegenerateRelArea * size2)) throw std::logic_error("settled face degenerate");
+        if (in.emitter[f] >= 0) throw std::logic_error("settled face emits");
+      }
+    }
+  }
+#endif
+  const SettledLookup settled_lookup{tracer.settled, &settled};
   // With `neighbors`, the regular occluders are not cut out but cut along their cut edges
   // only, and what is left of the light is point-tested against them (occluder_outline.h).
   OccluderOutline& outline = ts.outline;
@@ -835,9 +937,10 @@ void run_beam(const ShadowInputs& in, const ShadowBeams& beams, std::int64_t bi,
       whole_occluder[i] = role[i] == kRoleOccluder && pieces[i].whole();
       face[i] = pieces[i].face;
     }
-    occluder_outline(OutlineInput{in.num_faces, in.neighbors, face.data(), whole_occluder.data(), tri.data(),
-                                  std::size_t(n), &missed},
-                     outline);
+    OutlineInput outline_input{in.num_faces, in.neighbors, face.data(), whole_occluder.data(), tri.data(),
+                               std::size_t(n), &missed};
+    if (!settled.empty()) outline_input.settled = settled_winding, outline_input.settled_context = &settled_lookup;
+    occluder_outline(outline_input, outline);
     // Regular occluders with no cut edge lie inside the union: they stay out of the engine.
     cuts.resize(std::size_t(n));
     std::int64_t kept = 0;
@@ -939,20 +1042,23 @@ void run_beam(const ShadowInputs& in, const ShadowBeams& beams, std::int64_t bi,
     if (lr.type == kWindowEdge) row[2] = -1;
   };
   CoverGrid& cover_grid = ts.cover_grid;
-  const bool point_test = outlined && !outline.cover.empty();
+  const bool point_test = outlined && (!outline.cover.empty() || !settled.empty());
   // A few pieces of light left read the cover triangles' boxes in turn; more get a grid.
   constexpr std::int64_t kGridFromPieces = 6;
   bool grid = false;
   if (point_test) {
     std::int64_t left = 0;
     for (const VisiblePolygon& poly : engine.tree().polygons()) left += poly.node >= 0 && poly.owner >= 0;
-    grid = left >= kGridFromPieces;
+    grid = left >= kGridFromPieces && !outline.cover.empty();
   }
   auto covered = [&](const Point& q) {
-    if (grid) return cover_grid.covers(q);
-    for (const CoverTriangle& t : outline.cover)
-      if (t.covers(q)) return true;
-    return false;
+    if (grid) {
+      if (cover_grid.covers(q)) return true;
+    } else {
+      for (const CoverTriangle& t : outline.cover)
+        if (t.covers(q)) return true;
+    }
+    return !settled.empty() && tracer.settled->covers(settled, view, q, ts.settled_stack);
   };
   if (grid) {
     i64 x0 = std::numeric_limits<i64>::max(), y0 = x0, x1 = std::numeric_limits<i64>::min(), y1 = x1;
@@ -986,6 +1092,14 @@ void run_beam(const ShadowInputs& in, const ShadowBeams& beams, std::int64_t bi,
     res.counts.push_back(std::int64_t(poly.ring.size()));
     res.face.push_back(pieces[poly.owner].face);
   }
+  return true;
+}
+
+void run_beam(const ShadowInputs& in, const ShadowBeams& beams, std::int64_t bi, const std::int64_t* hits,
+              std::int64_t num_hits, bool subtract, const LightPlanes& planes, const Tracer& tracer, BeamScratch& ts,
+              Vectorizer& engine, BeamResult& res) {
+  if (!run_beam_once(in, beams, bi, hits, num_hits, subtract, planes, tracer, true, ts, engine, res))
+    run_beam_once(in, beams, bi, hits, num_hits, subtract, planes, tracer, false, ts, engine, res);
 }
 
 }  // namespace
@@ -1094,6 +1208,11 @@ void shadow_beam_polygons_traced(const ShadowInputs& in, const ShadowBeams& beam
   Tracer tracer;
   tracer.bvh = &bvh;
   tracer.cull_mesh = in.closed ? cull_mesh.data() : nullptr;
+  SettledNodes settled;
+  if (subtract && in.neighbors) {
+    settled.build(bvh, in.triangles, in.neighbors, in.emitter, in.closed);
+    tracer.settled = &settled;
+  }
   run_beams(in, beams, nullptr, nullptr, tracer, subtract, out);
 }
 
