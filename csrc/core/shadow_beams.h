@@ -139,7 +139,9 @@ void shadow_beam_polygons(const ShadowInputs& in, const ShadowBeams& beams, cons
 // counted (closed_windings), their far layers are left out by the query rather than after
 // it (about half of a shadowed beam's candidates under a closed occluder). The count then
 // reads the leaves along the beam's axis and the faces within twice the near distance
-// instead of the candidates (shadow_beams.cpp says why that suffices). Throws
+// instead of the candidates (shadow_beams.cpp says why that suffices). With in.neighbors
+// and subtraction, the query also settles subtrees of occluder surfaces without reading
+// their faces (settled_nodes.h): the same polygons as reading them. Throws
 // std::invalid_argument naming a beam the BVH refuses, or for a BVH over another number
 // of triangles.
 void shadow_beam_polygons_traced(const ShadowInputs& in, const ShadowBeams& beams, const SceneBvh& bvh, bool subtract,
