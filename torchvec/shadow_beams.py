@@ -358,11 +358,17 @@ def _directions(tri, pts, t) -> torch.Tensor:
     prov = t["prov"]
     counts = t["offsets"][1:] - t["offsets"][:-1]
     vbeam = torch.repeat_interleave(t["pbeam"], counts)
-    piece_dirs = _piece_directions(tri, pts, t)
-    win_dirs = _window_directions(t)
-    grad = tri.requires_grad or pts.requires_grad
+    grad = (tri.requires_grad or pts.requires_grad) and torch.is_grad_enabled()
     sines = [] if grad else None
-    rebuilt = _unit(_rebuild(prov, vbeam, piece_dirs, win_dirs, tri, pts, t, sines=sines))
+    if grad:  # recorded for autograd
+        piece_dirs = _piece_directions(tri, pts, t)
+        win_dirs = _window_directions(t)
+        rebuilt = _unit(_rebuild(prov, vbeam, piece_dirs, win_dirs, tri, pts, t, sines=sines))
+    else:  # the same values in one C++ pass (csrc/core/shadow_directions.h)
+        piece_dirs, win_dirs, raw = torch.ops.torchvec.shadow_beam_directions(
+            tri.detach().contiguous(), pts.detach().contiguous(), t["point"], t["frame"], t["window"], t["hull"],
+            t["hull_size"], t["near"], t["pieces"], t["piece_beam"], prov, vbeam)
+        rebuilt = _unit(raw)
     engine = _unit(t["dirs"])
     half = t["window"][vbeam, 2:].amax(1)
     tol = _REBUILD_TOLERANCE * half.clamp_min(1e-3)
@@ -398,8 +404,10 @@ def _directions(tri, pts, t) -> torch.Tensor:
                 f"{int((~on_planes).sum())} of {prov.shape[0]} light-polygon vertices do not lie on the planes their "
                 "provenance names; using the engine's directions there, without gradient",
                 ProvenanceMismatchWarning, stacklevel=3)
-        # Rebuild without the suspect rows (their non-finite values must not reach backward).
-        good = _unit(_rebuild(prov, vbeam, piece_dirs, win_dirs, tri, pts, t, keep=~suspect) + suspect.unsqueeze(1))
+        if grad:  # rebuilt without the suspect rows (their non-finite values must not reach backward)
+            good = _unit(_rebuild(prov, vbeam, piece_dirs, win_dirs, tri, pts, t, keep=~suspect) + suspect.unsqueeze(1))
+        else:  # rows are rebuilt independently: the others keep their values
+            good = rebuilt
         out = torch.where(suspect.unsqueeze(1), engine, good)
         slide[rows[on_planes]] = True
     if grad and bool(slide.any()):
@@ -492,6 +500,14 @@ def _shadow_beam_setup_fake(triangles, emitter, points, normals, own_face, max_h
             points.new_empty((b, 4), **f), points.new_empty((b, _MAX_WINDOW_HULL, 2), **f),
             points.new_empty((b,), **i), points.new_empty((b,), **f), points.new_empty((b,), **f),
             points.new_empty((b, 4, 3), **f))
+
+
+@torch.library.register_fake("torchvec::shadow_beam_directions")
+def _shadow_beam_directions_fake(triangles, points, beam_point, frame, window, hull, hull_size, near, pieces,
+                                 piece_beam, provenance, vertex_beam):
+    f = dict(dtype=torch.float64)
+    return (points.new_empty((pieces.shape[0], 3, 3), **f), points.new_empty((beam_point.shape[0], _MAX_WINDOW_HULL, 3), **f),
+            points.new_empty((provenance.shape[0], 3), **f))
 
 
 @torch.library.register_fake("torchvec::shadow_beam_polygons")

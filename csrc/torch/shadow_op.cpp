@@ -9,6 +9,7 @@
 
 #include "core/scene_bvh.h"
 #include "core/shadow_beams.h"
+#include "core/shadow_directions.h"
 #include "torch/shadow_op.h"
 #include "torch/tensor_utils.h"
 
@@ -193,6 +194,61 @@ ShadowPolygonTensors shadow_beam_polygons_traced(
   return polygon_tensors(out);
 }
 
+std::tuple<at::Tensor, at::Tensor, at::Tensor> shadow_beam_directions(
+    const at::Tensor& triangles, const at::Tensor& points, const at::Tensor& beam_point, const at::Tensor& frame,
+    const at::Tensor& window, const at::Tensor& hull, const at::Tensor& hull_size, const at::Tensor& near,
+    const at::Tensor& pieces, const at::Tensor& piece_beam, const at::Tensor& provenance,
+    const at::Tensor& vertex_beam) {
+  check_cpu_contiguous(triangles, at::kDouble, "triangles");
+  check_cpu_contiguous(points, at::kDouble, "points");
+  check_cpu_contiguous(beam_point, at::kLong, "beam_point");
+  check_cpu_contiguous(frame, at::kDouble, "frame");
+  check_cpu_contiguous(window, at::kDouble, "window");
+  check_cpu_contiguous(hull, at::kDouble, "hull");
+  check_cpu_contiguous(hull_size, at::kLong, "hull_size");
+  check_cpu_contiguous(near, at::kDouble, "near");
+  check_cpu_contiguous(pieces, at::kLong, "pieces");
+  check_cpu_contiguous(piece_beam, at::kLong, "piece_beam");
+  check_cpu_contiguous(provenance, at::kLong, "provenance");
+  check_cpu_contiguous(vertex_beam, at::kLong, "vertex_beam");
+  const std::int64_t b = beam_point.dim() == 1 ? beam_point.size(0) : -1;
+  TORCH_CHECK_VALUE(b >= 0, "beam_point must have shape [B], got ", beam_point.sizes());
+  TORCH_CHECK_VALUE(triangles.dim() == 3 && triangles.size(1) == 3 && triangles.size(2) == 3,
+                    "triangles must have shape [F, 3, 3], got ", triangles.sizes());
+  TORCH_CHECK_VALUE(points.dim() == 2 && points.size(1) == 3, "points must have shape [S, 3], got ", points.sizes());
+  TORCH_CHECK_VALUE(frame.sizes() == at::IntArrayRef({b, 3, 3}), "frame must have shape [B, 3, 3], got ", frame.sizes());
+  TORCH_CHECK_VALUE(window.sizes() == at::IntArrayRef({b, 4}), "window must have shape [B, 4], got ", window.sizes());
+  TORCH_CHECK_VALUE(hull.sizes() == at::IntArrayRef({b, tv::kMaxWindowHull, 2}), "hull must have shape [B, ",
+                    tv::kMaxWindowHull, ", 2], got ", hull.sizes());
+  TORCH_CHECK_VALUE(hull_size.sizes() == at::IntArrayRef({b}), "hull_size must have shape [B], got ", hull_size.sizes());
+  TORCH_CHECK_VALUE(near.sizes() == at::IntArrayRef({b}), "near must have shape [B], got ", near.sizes());
+  TORCH_CHECK_VALUE(pieces.dim() == 2 && pieces.size(1) == 7, "pieces must have shape [Q, 7], got ", pieces.sizes());
+  const std::int64_t q = pieces.size(0);
+  TORCH_CHECK_VALUE(piece_beam.sizes() == at::IntArrayRef({q}), "piece_beam must have shape [Q], got ",
+                    piece_beam.sizes());
+  TORCH_CHECK_VALUE(provenance.dim() == 2 && provenance.size(1) == 7, "provenance must have shape [V, 7], got ",
+                    provenance.sizes());
+  const std::int64_t v = provenance.size(0);
+  TORCH_CHECK_VALUE(vertex_beam.sizes() == at::IntArrayRef({v}), "vertex_beam must have shape [V], got ",
+                    vertex_beam.sizes());
+  tv::ShadowDirectionInputs in;
+  in.triangles = triangles.data_ptr<double>(), in.num_faces = triangles.size(0);
+  in.points = points.data_ptr<double>(), in.num_points = points.size(0);
+  in.beam_point = beam_point.data_ptr<std::int64_t>(), in.frame = frame.data_ptr<double>();
+  in.window = window.data_ptr<double>(), in.hull = hull.data_ptr<double>();
+  in.hull_size = hull_size.data_ptr<std::int64_t>(), in.near = near.data_ptr<double>(), in.num_beams = b;
+  in.pieces = pieces.data_ptr<std::int64_t>(), in.piece_beam = piece_beam.data_ptr<std::int64_t>(), in.num_pieces = q;
+  in.prov = provenance.data_ptr<std::int64_t>(), in.vertex_beam = vertex_beam.data_ptr<std::int64_t>();
+  in.num_vertices = v;
+  at::Tensor piece_dirs = at::empty({q, 3, 3}, at::kDouble);
+  at::Tensor window_dirs = at::empty({b, tv::kMaxWindowHull, 3}, at::kDouble);
+  at::Tensor vertex_dirs = at::empty({v, 3}, at::kDouble);
+  const std::string err =
+      tv::shadow_directions(in, piece_dirs.data_ptr<double>(), window_dirs.data_ptr<double>(), vertex_dirs.data_ptr<double>());
+  TORCH_CHECK_VALUE(err.empty(), err);
+  return {piece_dirs, window_dirs, vertex_dirs};
+}
+
 }  // namespace tvt
 
 TORCH_LIBRARY_FRAGMENT(torchvec, m) {
@@ -205,9 +261,14 @@ TORCH_LIBRARY_FRAGMENT(torchvec, m) {
       "Tensor beam_point, Tensor beam_light, Tensor frame, Tensor window, Tensor hull, Tensor hull_size, Tensor near, "
       "Tensor hit_offsets, Tensor hit_indices, bool subtract=True, Tensor? closed=None, Tensor? neighbors=None, Tensor? far=None) -> (Tensor directions, Tensor offsets, Tensor beam, Tensor face, Tensor provenance, "
       "Tensor pieces, Tensor piece_beam)");
+  m.def(
+      "shadow_beam_directions(Tensor triangles, Tensor points, Tensor beam_point, Tensor frame, Tensor window, "
+      "Tensor hull, Tensor hull_size, Tensor near, Tensor pieces, Tensor piece_beam, Tensor provenance, "
+      "Tensor vertex_beam) -> (Tensor piece_dirs, Tensor window_dirs, Tensor vertex_dirs)");
 }
 
 TORCH_LIBRARY_IMPL(torchvec, CPU, m) {
   m.impl("shadow_beam_setup", &tvt::shadow_beam_setup);
   m.impl("shadow_beam_polygons", &tvt::shadow_beam_polygons);
+  m.impl("shadow_beam_directions", &tvt::shadow_beam_directions);
 }
