@@ -167,38 +167,62 @@ void SettledNodes::build(const SceneBvh& bvh, const double* triangles, const std
       h2 += h * h;
     }
     in.half_diag = std::sqrt(h2);
+    // The ring's slab along the axis and its reach across it: from the corners of its
+    // faces in a leaf, from the corners of its box above (conservative, and cheap).
+    in.along_lo = std::numeric_limits<double>::infinity(), in.along_hi = -in.along_lo, in.across = 0.0;
+    auto extend = [&](const double* x) {
+      double r[3];
+      sub3(x, in.center, r);
+      const double h = dot3(in.axis, r);
+      double q[3];
+      for (int k = 0; k < 3; ++k) q[k] = r[k] - h * in.axis[k];
+      in.along_lo = std::min(in.along_lo, h), in.along_hi = std::max(in.along_hi, h);
+      in.across = std::max(in.across, norm3(q));
+    };
+    if (node.count > 0) {
+      for (std::int32_t s = node.first; s < node.first + node.count; ++s) {
+        const std::int64_t f = order[std::size_t(s)];
+        const std::int64_t faces[4] = {f, neighbors[3 * f], neighbors[3 * f + 1], neighbors[3 * f + 2]};
+        for (const std::int64_t g : faces)
+          for (int j = 0; j < 3; ++j) extend(triangles + 9 * g + 3 * j);
+      }
+    } else {
+      for (int c = 0; c < 8; ++c) {
+        const double x[3] = {(c & 1) ? in.hi[0] : in.lo[0], (c & 2) ? in.hi[1] : in.lo[1], (c & 4) ? in.hi[2] : in.lo[2]};
+        extend(x);
+      }
+    }
+    // Rounding of the bounds themselves: far below kFacingMargin of any distance.
+    const double slack = 1e-12 * (in.half_diag + norm3(in.center));
+    in.along_lo -= slack, in.along_hi += slack, in.across += slack;
   }
 }
 
 int SettledNodes::side(std::int32_t node, const BeamView& b, double& min_cos) const {
   const Info& in = info_[std::size_t(node)];
   if (!in.usable) return 0;
+  // For a unit normal n within half_angle of the axis c and w = p - x with c . w = h >= 0
+  // and l = |w across c|: n . w >= h cos(half_angle) - l sin(half_angle) (smallest at
+  // the cone's rim). Over the ring's corners x (and so over its faces), h >= c . (p -
+  // centre) - along_hi and l <= |(p - centre) across c| + across. Seen from behind, the
+  // same with -c and along_lo.
   double w[3];
   sub3(b.p, in.center, w);
-  const double dist = norm3(w);
-  if (!(dist > in.half_diag * (1.0 + 1e-6))) return 0;
-  // Every corner x of the ring has p - x within asin(half_diag / dist) of p - centre, so
-  // every normal lies within s = that + half_angle of it, and the faces are seen from
-  // the front when beta + s < pi / 2 - kFacingMargin, beta the angle of p - centre from
-  // the axis (from behind: pi - beta). In cosines, without trigonometry: with s < pi / 2,
-  // cos(beta + s) is below sin(kFacingMargin) for every beta + s past that bound.
-  const double r = in.half_diag / dist, cos_r = std::sqrt(1.0 - r * r);
-  const double cos_s = cos_r * in.cos_half - r * in.sin_half;
-  if (!(cos_s > 0.0)) return 0;
-  const double sin_s = r * in.cos_half + cos_r * in.sin_half;
-  const double cos_beta = std::clamp(dot3(in.axis, w) / dist, -1.0, 1.0);
-  const double sin_beta = std::sqrt(1.0 - cos_beta * cos_beta);
+  const double h = dot3(in.axis, w);
+  double q[3];
+  for (int k = 0; k < 3; ++k) q[k] = w[k] - h * in.axis[k];
+  const double across = norm3(q) + in.across;
+  const double front = (h - in.along_hi) * in.cos_half - across * in.sin_half;
+  const double back = (in.along_lo - h) * in.cos_half - across * in.sin_half;
+  const double bound = std::max(front, back);
+  if (!(bound > 0.0)) return 0;
+  // The cosine between a face's normal and its direction to the point is at least the
+  // bound over the farthest reach of the ring.
+  const double cosine = bound / (norm3(w) + in.half_diag);
   static const double kMinCos = std::sin(kFacingMargin);
-  const double front = cos_beta * cos_s - sin_beta * sin_s, back = -cos_beta * cos_s - sin_beta * sin_s;
-  if (front > kMinCos) {
-    min_cos = front;
-    return 1;
-  }
-  if (back > kMinCos) {
-    min_cos = back;
-    return -1;
-  }
-  return 0;
+  if (!(cosine > kMinCos)) return 0;
+  min_cos = cosine;
+  return front > 0.0 ? 1 : -1;
 }
 
 bool SettledNodes::settles(std::int32_t node, const BeamView& b, double min_cos) const {

@@ -108,6 +108,9 @@ class SettledNodes {
     double half_angle;    // of that cone, radians
     double cos_half, sin_half;
     double center[3], half_diag;  // of the box
+    // Of the ring's corners x, relative to the centre: the range of axis . (x - centre),
+    // and the largest distance of x - centre from the axis.
+    double along_lo, along_hi, across;
     double min_inradius;  // smallest inradius of a ring face
     std::int64_t mesh;
     bool usable;
