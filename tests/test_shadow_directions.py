@@ -1,6 +1,10 @@
-"""The C++ rebuild of shadow-beam vertex directions (``torchvec::shadow_beam_directions``,
-used without gradients) against the torch rebuild that autograd records: the same
-values to rounding, for every kind of provenance row."""
+"""The C++ rebuild of shadow-beam vertex directions from provenance
+(``torchvec::shadow_beam_directions`` and its backward, torchvec/shadow_beams.py's
+``_ShadowDirections``) against a torch spelling of the same arithmetic (the renderer's
+own rebuild before it moved to C++): the same values to rounding for every kind of
+provenance row, and gradients that gradcheck."""
+
+import math
 
 import numpy as np
 import pytest
@@ -16,6 +20,69 @@ from torchvec.provenance import CROSSING, PENETRATION, TRIANGLE_VERTEX, WINDOW_C
 F64 = torch.float64
 
 
+# --- The torch reference (differentiable by autograd) ---------------------------------
+
+def piece_directions(tri, pts, t) -> torch.Tensor:
+    """``[Q, 3, 3]`` direction from the beam's point to each piece vertex (differentiable)."""
+    pieces, beam = t["pieces"], t["piece_beam"]
+    p = pts[t["point"][beam]].unsqueeze(1)
+    face = pieces[:, 0:1].expand(-1, 3)
+    a, b = pieces[:, 1::2], pieces[:, 2::2]
+    da = tri[face, a] - p
+    db = tri[face, b] - p
+    axis = t["frame"][beam, 2].unsqueeze(1)
+    za, zb = (da * axis).sum(-1), (db * axis).sum(-1)
+    corner = a == b
+    # Safe where(): the unselected branch must stay finite or its zero gradient turns NaN.
+    num = torch.where(corner, torch.zeros_like(za), t["near"][beam].unsqueeze(1) - za)
+    den = torch.where(corner, torch.ones_like(za), zb - za)
+    return da + (num / den).unsqueeze(-1) * (db - da)
+
+
+def window_directions(t) -> torch.Tensor:
+    """``[B, K, 3]`` constant directions of the window corners (CCW from the point)."""
+    frame, win, hull = t["frame"], t["window"], t["hull"]
+    cx, cy, hx, hy = win.unbind(1)
+    x = cx[:, None] + hull[..., 0] * hx[:, None]
+    y = cy[:, None] + hull[..., 1] * hy[:, None]
+    return frame[:, None, 2] + x[..., None] * frame[:, None, 0] + y[..., None] * frame[:, None, 1]
+
+
+def rebuild(prov, vbeam, piece_dirs, win_dirs, tri, pts, t, keep=None, sines=None) -> torch.Tensor:
+    """Vertex directions ``[V, 3]`` from provenance (rows outside ``keep`` are left zero).
+
+    ``sines``, when a list, receives float64 ``[V]``: the sine of the angle between the two
+    planes of each crossing (1 for other rows), constant.
+    """
+    out = torch.zeros(prov.shape[0], 3, dtype=torch.float64)
+    if sines is not None:
+        sines.append(torch.ones(prov.shape[0], dtype=torch.float64))
+    kind = prov[:, 0]
+    sel = torch.ones_like(kind, dtype=torch.bool) if keep is None else keep
+    m = sel & (kind == TRIANGLE_VERTEX)
+    if m.any():
+        out = out.index_put((m.nonzero().squeeze(1),), piece_dirs[prov[m, 1], prov[m, 2]])
+    m = sel & (kind == WINDOW_CORNER)
+    if m.any():
+        out = out.index_put((m.nonzero().squeeze(1),), win_dirs[vbeam[m], prov[m, 1]])
+    m = sel & (kind == CROSSING)
+    if m.any():
+        rows, vb = prov[m], vbeam[m]
+        ma = sb._plane_normals(rows[:, 1], rows[:, 2], rows[:, 3], vb, piece_dirs, win_dirs, tri, pts, t)
+        mb = sb._plane_normals(rows[:, 4], rows[:, 5], rows[:, 6], vb, piece_dirs, win_dirs, tri, pts, t)
+        d = torch.linalg.cross(ma, mb, dim=-1)
+        sign = torch.where((d.detach() * t["frame"][vb, 2]).sum(-1) < 0, -1.0, 1.0).to(torch.float64)
+        out = out.index_put((m.nonzero().squeeze(1),), d * sign.unsqueeze(1))
+        if sines is not None:
+            with torch.no_grad():
+                norms = torch.linalg.vector_norm(ma, dim=-1) * torch.linalg.vector_norm(mb, dim=-1)
+                sines[0][m] = torch.linalg.vector_norm(d, dim=-1) / norms
+    return out
+
+
+# --------------------------------------------------------------------------------------
+
+
 def _tables(tris, emitter, pts, **kw):
     nrm = torch.tensor([UP], dtype=F64).expand(pts.shape[0], 3).contiguous()
     own = torch.full((pts.shape[0],), -1)
@@ -24,10 +91,13 @@ def _tables(tris, emitter, pts, **kw):
     return t, torch.repeat_interleave(t["pbeam"], counts)
 
 
+def _tables_of(t, vbeam, prov=None):
+    return (t["point"], t["frame"], t["window"], t["hull"], t["hull_size"], t["near"], t["pieces"], t["piece_beam"],
+            t["prov"] if prov is None else prov, vbeam)
+
+
 def _op(tris, pts, t, vbeam, prov=None):
-    return torch.ops.torchvec.shadow_beam_directions(tris, pts, t["point"], t["frame"], t["window"], t["hull"],
-                                                     t["hull_size"], t["near"], t["pieces"], t["piece_beam"],
-                                                     t["prov"] if prov is None else prov, vbeam)
+    return torch.ops.torchvec.shadow_beam_directions(tris, pts, *_tables_of(t, vbeam, prov))
 
 
 def _cases():
@@ -49,13 +119,30 @@ def _cases():
 def test_directions_match_the_torch_rebuild(case):
     _, tris, emitter, pts, kw = case
     t, vbeam = _tables(tris, emitter, pts, **kw)
-    piece_dirs, win_dirs, raw = _op(tris, pts, t, vbeam)
-    ref_pieces = sb._piece_directions(tris, pts, t)
-    ref_win = sb._window_directions(t)
-    ref = sb._rebuild(t["prov"], vbeam, ref_pieces, ref_win, tris, pts, t)
+    piece_dirs, win_dirs, raw, sine = _op(tris, pts, t, vbeam)
+    ref_pieces = piece_directions(tris, pts, t)
+    ref_win = window_directions(t)
+    ref_sines = []
+    ref = rebuild(t["prov"], vbeam, ref_pieces, ref_win, tris, pts, t, sines=ref_sines)
     assert torch.allclose(piece_dirs, ref_pieces, rtol=1e-14, atol=1e-15)
     assert torch.allclose(win_dirs, ref_win, rtol=1e-14, atol=1e-15)
     assert torch.allclose(raw, ref, rtol=1e-12, atol=1e-15, equal_nan=True), (raw - ref).abs().max()
+    assert torch.allclose(sine, ref_sines[0], rtol=1e-12, atol=1e-15, equal_nan=True)
+    # Gradients of a random linear function of the directions: C++ backward against autograd.
+    tri_g, pts_g = tris.clone().requires_grad_(), pts.clone().requires_grad_()
+    gen = torch.Generator().manual_seed(0)
+    w_p, w_v = torch.randn(piece_dirs.shape, generator=gen, dtype=F64), torch.randn(raw.shape, generator=gen, dtype=F64)
+    finite = torch.isfinite(ref).all(1, keepdim=True)
+    w_v = torch.where(finite, w_v, 0.0)
+    p_ref = piece_directions(tri_g, pts_g, t)
+    r_ref = rebuild(t["prov"], vbeam, p_ref, ref_win, tri_g, pts_g, t)
+    loss_ref = (p_ref * w_p).sum() + (torch.where(finite, r_ref, 0.0) * w_v).sum()
+    g_ref = torch.autograd.grad(loss_ref, (tri_g, pts_g))
+    p_c, _, r_c, _ = sb._ShadowDirections.apply(tri_g, pts_g, *_tables_of(t, vbeam))
+    loss_c = (p_c * w_p).sum() + (torch.where(finite, r_c, 0.0) * w_v).sum()
+    g_c = torch.autograd.grad(loss_c, (tri_g, pts_g))
+    for a, b in zip(g_c, g_ref):
+        assert torch.allclose(a, b, rtol=1e-10, atol=1e-10 * float(b.abs().max())), (a - b).abs().max()
     kinds = set(t["prov"][:, 0].tolist())
     lines = set(t["prov"][t["prov"][:, 0] == CROSSING][:, [1, 4]].flatten().tolist())
     assert TRIANGLE_VERTEX in kinds and CROSSING in kinds
@@ -63,6 +150,27 @@ def test_directions_match_the_torch_rebuild(case):
         assert PENETRATION in lines
     if case[0] == "cube-face beams":
         assert WINDOW_CORNER in kinds or WINDOW_EDGE in lines
+
+
+def test_gradcheck_directions():
+    # float64 gradcheck of the C++ backward: a light, two penetrating occluders (plane
+    # crossings) and a point under them; every output that depends on the inputs.
+    tris = torch.cat([quad(-1, 1, -1, 1, 2.0), torch.tensor(PENETRATING, dtype=F64).reshape(3, 3, 3)])
+    emitter = torch.tensor([0, 0, -1, -1, -1])
+    pts = torch.tensor([[0.1, 0.05, 0.0], [-0.2, 0.15, 0.0]], dtype=F64)
+    t, vbeam = _tables(tris, emitter, pts, subtract=False)
+    tables = _tables_of(t, vbeam)
+    lines = t["prov"][t["prov"][:, 0] == CROSSING][:, [1, 4]]
+    assert bool((lines == PENETRATION).any()) and bool((lines == 0).any())
+    finite = torch.isfinite(_op(tris, pts, t, vbeam)[2]).all()
+    assert finite
+
+    def f(tri, p):
+        piece_dirs, _, raw, _ = sb._ShadowDirections.apply(tri, p, *tables)
+        return piece_dirs, raw
+
+    assert torch.autograd.gradcheck(f, (tris.clone().requires_grad_(), pts.clone().requires_grad_()), eps=1e-6,
+                                    atol=1e-7)
 
 
 def test_directions_without_gradients_match_those_with():
@@ -89,10 +197,15 @@ def test_malformed_rows_are_named():
     prov[row, 1] = t["pieces"].shape[0]
     with pytest.raises(ValueError, match=f"provenance row {row}: bad piece corner"):
         _op(tris, pts, t, vbeam, prov)
+    piece_dirs, win_dirs, raw, _ = _op(tris, pts, t, vbeam)
+    with pytest.raises(ValueError, match=f"provenance row {row}: bad piece corner"):
+        torch.ops.torchvec.shadow_beam_directions_backward(torch.zeros_like(piece_dirs), torch.ones_like(raw),
+                                                           piece_dirs, win_dirs, tris, pts, *_tables_of(t, vbeam, prov))
     with pytest.raises(ValueError, match="vertex_beam must have shape"):
         _op(tris, pts, t, vbeam[:-1])
     with pytest.raises(ValueError, match="provenance row 0: beam out of range"):
         _op(tris, pts, t, torch.full_like(vbeam, t["point"].shape[0]))
-    torch.library.opcheck(torch.ops.torchvec.shadow_beam_directions.default,
-                          (tris, pts, t["point"], t["frame"], t["window"], t["hull"], t["hull_size"], t["near"],
-                           t["pieces"], t["piece_beam"], t["prov"], vbeam))
+    torch.library.opcheck(torch.ops.torchvec.shadow_beam_directions.default, (tris, pts, *_tables_of(t, vbeam)))
+    torch.library.opcheck(torch.ops.torchvec.shadow_beam_directions_backward.default,
+                          (torch.zeros_like(piece_dirs), torch.ones_like(raw), piece_dirs, win_dirs, tris, pts,
+                           *_tables_of(t, vbeam)))

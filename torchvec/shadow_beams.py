@@ -262,32 +262,6 @@ def _run_engine(tri_d, emitter, pts_d, nrm_d, own_face, bvh, subtract=True, clos
     return cat
 
 
-def _piece_directions(tri, pts, t) -> torch.Tensor:
-    """``[Q, 3, 3]`` direction from the beam's point to each piece vertex (differentiable)."""
-    pieces, beam = t["pieces"], t["piece_beam"]
-    p = pts[t["point"][beam]].unsqueeze(1)
-    face = pieces[:, 0:1].expand(-1, 3)
-    a, b = pieces[:, 1::2], pieces[:, 2::2]
-    da = tri[face, a] - p
-    db = tri[face, b] - p
-    axis = t["frame"][beam, 2].unsqueeze(1)
-    za, zb = (da * axis).sum(-1), (db * axis).sum(-1)
-    corner = a == b
-    # Safe where(): the unselected branch must stay finite or its zero gradient turns NaN.
-    num = torch.where(corner, torch.zeros_like(za), t["near"][beam].unsqueeze(1) - za)
-    den = torch.where(corner, torch.ones_like(za), zb - za)
-    return da + (num / den).unsqueeze(-1) * (db - da)
-
-
-def _window_directions(t) -> torch.Tensor:
-    """``[B, K, 3]`` constant directions of the window corners (CCW from the point)."""
-    frame, win, hull = t["frame"], t["window"], t["hull"]
-    cx, cy, hx, hy = win.unbind(1)
-    x = cx[:, None] + hull[..., 0] * hx[:, None]
-    y = cy[:, None] + hull[..., 1] * hy[:, None]
-    return frame[:, None, 2] + x[..., None] * frame[:, None, 0] + y[..., None] * frame[:, None, 1]
-
-
 def _plane_normals(typ, a, b, vbeam, piece_dirs, win_dirs, tri, pts, t) -> torch.Tensor:
     """Normals ``[M, 3]`` of the planes through the point that line records name (NaN if unknown)."""
     out = torch.full((typ.shape[0], 3), math.nan, dtype=torch.float64)
@@ -317,40 +291,32 @@ def _plane_normals(typ, a, b, vbeam, piece_dirs, win_dirs, tri, pts, t) -> torch
     return out
 
 
-def _rebuild(prov, vbeam, piece_dirs, win_dirs, tri, pts, t, keep=None, sines=None) -> torch.Tensor:
-    """Vertex directions ``[V, 3]`` from provenance (rows outside ``keep`` are left zero).
-
-    ``sines``, when a list, receives float64 ``[V]``: the sine of the angle between the two
-    planes of each crossing (1 for other rows), constant.
-    """
-    out = torch.zeros(prov.shape[0], 3, dtype=torch.float64)
-    if sines is not None:
-        sines.append(torch.ones(prov.shape[0], dtype=torch.float64))
-    kind = prov[:, 0]
-    sel = torch.ones_like(kind, dtype=torch.bool) if keep is None else keep
-    m = sel & (kind == TRIANGLE_VERTEX)
-    if m.any():
-        out = out.index_put((m.nonzero().squeeze(1),), piece_dirs[prov[m, 1], prov[m, 2]])
-    m = sel & (kind == WINDOW_CORNER)
-    if m.any():
-        out = out.index_put((m.nonzero().squeeze(1),), win_dirs[vbeam[m], prov[m, 1]])
-    m = sel & (kind == CROSSING)
-    if m.any():
-        rows, vb = prov[m], vbeam[m]
-        ma = _plane_normals(rows[:, 1], rows[:, 2], rows[:, 3], vb, piece_dirs, win_dirs, tri, pts, t)
-        mb = _plane_normals(rows[:, 4], rows[:, 5], rows[:, 6], vb, piece_dirs, win_dirs, tri, pts, t)
-        d = torch.linalg.cross(ma, mb, dim=-1)
-        sign = torch.where((d.detach() * t["frame"][vb, 2]).sum(-1) < 0, -1.0, 1.0).to(torch.float64)
-        out = out.index_put((m.nonzero().squeeze(1),), d * sign.unsqueeze(1))
-        if sines is not None:
-            with torch.no_grad():
-                norms = torch.linalg.vector_norm(ma, dim=-1) * torch.linalg.vector_norm(mb, dim=-1)
-                sines[0][m] = torch.linalg.vector_norm(d, dim=-1) / norms
-    return out
-
-
 def _unit(d: torch.Tensor) -> torch.Tensor:
     return d / torch.linalg.vector_norm(d, dim=-1, keepdim=True).clamp_min(1e-300)
+
+
+class _ShadowDirections(torch.autograd.Function):
+    """Piece-corner, window-corner and vertex directions of a beam table from provenance
+    (``csrc/core/shadow_directions.h``), differentiable in the triangles and points: the
+    C++ pass the torch reference (tests/test_shadow_directions.py) spells out, with its
+    analytic backward. Window directions and the crossings' sines are constants."""
+
+    @staticmethod
+    def forward(ctx, tri, pts, *tables):
+        piece_dirs, win_dirs, raw, sines = torch.ops.torchvec.shadow_beam_directions(
+            tri.detach().contiguous(), pts.detach().contiguous(), *tables)
+        ctx.save_for_backward(tri.detach().contiguous(), pts.detach().contiguous(), piece_dirs, win_dirs, *tables)
+        ctx.mark_non_differentiable(win_dirs, sines)
+        return piece_dirs, win_dirs, raw, sines
+
+    @staticmethod
+    def backward(ctx, grad_pieces, grad_win, grad_raw, grad_sines):
+        tri, pts, piece_dirs, win_dirs, *tables = ctx.saved_tensors
+        grad_pieces = torch.zeros_like(piece_dirs) if grad_pieces is None else grad_pieces.contiguous()
+        grad_raw = torch.zeros(tables[-2].shape[0], 3, dtype=torch.float64) if grad_raw is None else grad_raw.contiguous()
+        g_tri, g_pts = torch.ops.torchvec.shadow_beam_directions_backward(grad_pieces, grad_raw, piece_dirs, win_dirs, tri,
+                                                                          pts, *tables)
+        return (g_tri, g_pts) + (None,) * len(tables)
 
 
 def _directions(tri, pts, t) -> torch.Tensor:
@@ -359,16 +325,11 @@ def _directions(tri, pts, t) -> torch.Tensor:
     counts = t["offsets"][1:] - t["offsets"][:-1]
     vbeam = torch.repeat_interleave(t["pbeam"], counts)
     grad = (tri.requires_grad or pts.requires_grad) and torch.is_grad_enabled()
-    sines = [] if grad else None
-    if grad:  # recorded for autograd
-        piece_dirs = _piece_directions(tri, pts, t)
-        win_dirs = _window_directions(t)
-        rebuilt = _unit(_rebuild(prov, vbeam, piece_dirs, win_dirs, tri, pts, t, sines=sines))
-    else:  # the same values in one C++ pass (csrc/core/shadow_directions.h)
-        piece_dirs, win_dirs, raw = torch.ops.torchvec.shadow_beam_directions(
-            tri.detach().contiguous(), pts.detach().contiguous(), t["point"], t["frame"], t["window"], t["hull"],
-            t["hull_size"], t["near"], t["pieces"], t["piece_beam"], prov, vbeam)
-        rebuilt = _unit(raw)
+    piece_dirs, win_dirs, raw, sine = _ShadowDirections.apply(
+        tri, pts, t["point"], t["frame"], t["window"], t["hull"], t["hull_size"], t["near"], t["pieces"],
+        t["piece_beam"], prov, vbeam)
+    sines = [sine] if grad else None
+    rebuilt = _unit(raw)
     engine = _unit(t["dirs"])
     half = t["window"][vbeam, 2:].amax(1)
     tol = _REBUILD_TOLERANCE * half.clamp_min(1e-3)
@@ -404,10 +365,9 @@ def _directions(tri, pts, t) -> torch.Tensor:
                 f"{int((~on_planes).sum())} of {prov.shape[0]} light-polygon vertices do not lie on the planes their "
                 "provenance names; using the engine's directions there, without gradient",
                 ProvenanceMismatchWarning, stacklevel=3)
-        if grad:  # rebuilt without the suspect rows (their non-finite values must not reach backward)
-            good = _unit(_rebuild(prov, vbeam, piece_dirs, win_dirs, tri, pts, t, keep=~suspect) + suspect.unsqueeze(1))
-        else:  # rows are rebuilt independently: the others keep their values
-            good = rebuilt
+        # Suspect rows masked before normalising: their non-finite values must not reach
+        # backward (rows are independent: the others keep their values).
+        good = _unit(torch.where(suspect.unsqueeze(1), torch.ones_like(raw), raw))
         out = torch.where(suspect.unsqueeze(1), engine, good)
         slide[rows[on_planes]] = True
     if grad and bool(slide.any()):
@@ -507,7 +467,13 @@ def _shadow_beam_directions_fake(triangles, points, beam_point, frame, window, h
                                  piece_beam, provenance, vertex_beam):
     f = dict(dtype=torch.float64)
     return (points.new_empty((pieces.shape[0], 3, 3), **f), points.new_empty((beam_point.shape[0], _MAX_WINDOW_HULL, 3), **f),
-            points.new_empty((provenance.shape[0], 3), **f))
+            points.new_empty((provenance.shape[0], 3), **f), points.new_empty((provenance.shape[0],), **f))
+
+
+@torch.library.register_fake("torchvec::shadow_beam_directions_backward")
+def _shadow_beam_directions_backward_fake(grad_piece_dirs, grad_vertex_dirs, piece_dirs, window_dirs, triangles,
+                                          points, *tables):
+    return triangles.new_empty(triangles.shape), points.new_empty(points.shape)
 
 
 @torch.library.register_fake("torchvec::shadow_beam_polygons")

@@ -1,8 +1,7 @@
 // Float64 directions of shadow-beam polygon vertices, rebuilt from their provenance: the
 // forward values of torchvec/shadow_beams.py's _piece_directions, _window_directions and
 // _rebuild in one pass, for renders without gradients (in torch those passes over millions
-// of rows took 4.5 s of a 36 s 512^2 render). Gradients still take the torch path, which
-// records the same arithmetic for autograd.
+// of rows took 4.5 s of a 36 s 512^2 render), with its analytic backward.
 #pragma once
 
 #include <cstdint>
@@ -33,10 +32,23 @@ struct ShadowDirectionInputs {
 };
 
 // Fills piece_dirs [Q][3][3] (piece corners relative to their beam's point), window_dirs
-// [B][kMaxWindowHull][3] (the hull's corner directions) and vertex_dirs [V][3] (not
-// normalised; NaN where a crossing names a line of no known plane). Returns an empty
+// [B][kMaxWindowHull][3] (the hull's corner directions), vertex_dirs [V][3] (not
+// normalised; NaN where a crossing names a line of no known plane) and sines [V] (of the
+// angle between a crossing's two planes, 1 for other rows). Returns an empty
 // string, or what is wrong with the first malformed row (an index out of range).
 std::string shadow_directions(const ShadowDirectionInputs& in, double* piece_dirs, double* window_dirs,
-                              double* vertex_dirs);
+                              double* vertex_dirs, double* sines);
+
+// What is wrong with the first row of `in` holding an index out of range, or "".
+std::string check_direction_rows(const ShadowDirectionInputs& in);
+
+// Backward of the triangles' and points' part: given the gradients of piece_dirs (or
+// nullptr) and vertex_dirs, adds the gradients of the triangles [F][3][3] and points
+// [S][3] to grad_triangles and grad_points. Window directions are constants of the beam.
+// `in` must have passed check_direction_rows; rows with a
+// zero gradient are skipped, so a non-finite row the caller masked out stays out.
+void shadow_directions_backward(const ShadowDirectionInputs& in, const double* piece_dirs, const double* window_dirs,
+                                const double* grad_piece_dirs, const double* grad_vertex_dirs, double* grad_triangles,
+                                double* grad_points);
 
 }  // namespace tv

@@ -6,6 +6,7 @@
 #include <torch/torch.h>
 
 #include <stdexcept>
+#include <vector>
 
 #include "core/scene_bvh.h"
 #include "core/shadow_beams.h"
@@ -194,11 +195,15 @@ ShadowPolygonTensors shadow_beam_polygons_traced(
   return polygon_tensors(out);
 }
 
-std::tuple<at::Tensor, at::Tensor, at::Tensor> shadow_beam_directions(
-    const at::Tensor& triangles, const at::Tensor& points, const at::Tensor& beam_point, const at::Tensor& frame,
-    const at::Tensor& window, const at::Tensor& hull, const at::Tensor& hull_size, const at::Tensor& near,
-    const at::Tensor& pieces, const at::Tensor& piece_beam, const at::Tensor& provenance,
-    const at::Tensor& vertex_beam) {
+namespace {
+
+// The direction rebuild's inputs, checked (shapes, dtypes; the core checks the indices).
+tv::ShadowDirectionInputs direction_inputs(const at::Tensor& triangles, const at::Tensor& points,
+                                           const at::Tensor& beam_point, const at::Tensor& frame,
+                                           const at::Tensor& window, const at::Tensor& hull,
+                                           const at::Tensor& hull_size, const at::Tensor& near,
+                                           const at::Tensor& pieces, const at::Tensor& piece_beam,
+                                           const at::Tensor& provenance, const at::Tensor& vertex_beam) {
   check_cpu_contiguous(triangles, at::kDouble, "triangles");
   check_cpu_contiguous(points, at::kDouble, "points");
   check_cpu_contiguous(beam_point, at::kLong, "beam_point");
@@ -240,13 +245,55 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor> shadow_beam_directions(
   in.pieces = pieces.data_ptr<std::int64_t>(), in.piece_beam = piece_beam.data_ptr<std::int64_t>(), in.num_pieces = q;
   in.prov = provenance.data_ptr<std::int64_t>(), in.vertex_beam = vertex_beam.data_ptr<std::int64_t>();
   in.num_vertices = v;
-  at::Tensor piece_dirs = at::empty({q, 3, 3}, at::kDouble);
-  at::Tensor window_dirs = at::empty({b, tv::kMaxWindowHull, 3}, at::kDouble);
-  at::Tensor vertex_dirs = at::empty({v, 3}, at::kDouble);
-  const std::string err =
-      tv::shadow_directions(in, piece_dirs.data_ptr<double>(), window_dirs.data_ptr<double>(), vertex_dirs.data_ptr<double>());
+  return in;
+}
+
+}  // namespace
+
+std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> shadow_beam_directions(
+    const at::Tensor& triangles, const at::Tensor& points, const at::Tensor& beam_point, const at::Tensor& frame,
+    const at::Tensor& window, const at::Tensor& hull, const at::Tensor& hull_size, const at::Tensor& near,
+    const at::Tensor& pieces, const at::Tensor& piece_beam, const at::Tensor& provenance,
+    const at::Tensor& vertex_beam) {
+  const tv::ShadowDirectionInputs in = direction_inputs(triangles, points, beam_point, frame, window, hull, hull_size,
+                                                        near, pieces, piece_beam, provenance, vertex_beam);
+  at::Tensor piece_dirs = at::empty({in.num_pieces, 3, 3}, at::kDouble);
+  at::Tensor window_dirs = at::empty({in.num_beams, tv::kMaxWindowHull, 3}, at::kDouble);
+  at::Tensor vertex_dirs = at::empty({in.num_vertices, 3}, at::kDouble);
+  at::Tensor sines = at::empty({in.num_vertices}, at::kDouble);
+  const std::string err = tv::shadow_directions(in, piece_dirs.data_ptr<double>(), window_dirs.data_ptr<double>(),
+                                                vertex_dirs.data_ptr<double>(), sines.data_ptr<double>());
   TORCH_CHECK_VALUE(err.empty(), err);
-  return {piece_dirs, window_dirs, vertex_dirs};
+  return {piece_dirs, window_dirs, vertex_dirs, sines};
+}
+
+std::tuple<at::Tensor, at::Tensor> shadow_beam_directions_backward(
+    const at::Tensor& grad_piece_dirs, const at::Tensor& grad_vertex_dirs, const at::Tensor& piece_dirs,
+    const at::Tensor& window_dirs, const at::Tensor& triangles, const at::Tensor& points, const at::Tensor& beam_point,
+    const at::Tensor& frame, const at::Tensor& window, const at::Tensor& hull, const at::Tensor& hull_size,
+    const at::Tensor& near, const at::Tensor& pieces, const at::Tensor& piece_beam, const at::Tensor& provenance,
+    const at::Tensor& vertex_beam) {
+  const tv::ShadowDirectionInputs in = direction_inputs(triangles, points, beam_point, frame, window, hull, hull_size,
+                                                        near, pieces, piece_beam, provenance, vertex_beam);
+  check_cpu_contiguous(grad_piece_dirs, at::kDouble, "grad_piece_dirs");
+  check_cpu_contiguous(grad_vertex_dirs, at::kDouble, "grad_vertex_dirs");
+  check_cpu_contiguous(piece_dirs, at::kDouble, "piece_dirs");
+  check_cpu_contiguous(window_dirs, at::kDouble, "window_dirs");
+  TORCH_CHECK_VALUE(grad_piece_dirs.sizes() == piece_dirs.sizes() &&
+                        piece_dirs.sizes() == at::IntArrayRef({in.num_pieces, 3, 3}),
+                    "grad_piece_dirs and piece_dirs must have shape [Q, 3, 3]");
+  TORCH_CHECK_VALUE(grad_vertex_dirs.sizes() == at::IntArrayRef({in.num_vertices, 3}),
+                    "grad_vertex_dirs must have shape [V, 3]");
+  TORCH_CHECK_VALUE(window_dirs.sizes() == at::IntArrayRef({in.num_beams, tv::kMaxWindowHull, 3}),
+                    "window_dirs must have shape [B, ", tv::kMaxWindowHull, ", 3]");
+  const std::string err = tv::check_direction_rows(in);  // the backward reads what it guards
+  TORCH_CHECK_VALUE(err.empty(), err);
+  at::Tensor grad_triangles = at::zeros({in.num_faces, 3, 3}, at::kDouble);
+  at::Tensor grad_points = at::zeros({in.num_points, 3}, at::kDouble);
+  tv::shadow_directions_backward(in, piece_dirs.data_ptr<double>(), window_dirs.data_ptr<double>(),
+                                 grad_piece_dirs.data_ptr<double>(), grad_vertex_dirs.data_ptr<double>(),
+                                 grad_triangles.data_ptr<double>(), grad_points.data_ptr<double>());
+  return {grad_triangles, grad_points};
 }
 
 }  // namespace tvt
@@ -264,11 +311,17 @@ TORCH_LIBRARY_FRAGMENT(torchvec, m) {
   m.def(
       "shadow_beam_directions(Tensor triangles, Tensor points, Tensor beam_point, Tensor frame, Tensor window, "
       "Tensor hull, Tensor hull_size, Tensor near, Tensor pieces, Tensor piece_beam, Tensor provenance, "
-      "Tensor vertex_beam) -> (Tensor piece_dirs, Tensor window_dirs, Tensor vertex_dirs)");
+      "Tensor vertex_beam) -> (Tensor piece_dirs, Tensor window_dirs, Tensor vertex_dirs, Tensor sines)");
+  m.def(
+      "shadow_beam_directions_backward(Tensor grad_piece_dirs, Tensor grad_vertex_dirs, Tensor piece_dirs, "
+      "Tensor window_dirs, Tensor triangles, Tensor points, Tensor beam_point, Tensor frame, Tensor window, "
+      "Tensor hull, Tensor hull_size, Tensor near, Tensor pieces, Tensor piece_beam, Tensor provenance, "
+      "Tensor vertex_beam) -> (Tensor grad_triangles, Tensor grad_points)");
 }
 
 TORCH_LIBRARY_IMPL(torchvec, CPU, m) {
   m.impl("shadow_beam_setup", &tvt::shadow_beam_setup);
   m.impl("shadow_beam_polygons", &tvt::shadow_beam_polygons);
   m.impl("shadow_beam_directions", &tvt::shadow_beam_directions);
+  m.impl("shadow_beam_directions_backward", &tvt::shadow_beam_directions_backward);
 }
