@@ -21,7 +21,7 @@ For each case, path and thread count (OMP_NUM_THREADS=1 and 2, one subprocess ea
 OpenMP team size is fixed at start-up) it reports the best of ``--repeats`` runs: wall and
 CPU (process_time, all threads) microseconds per beam of the whole call, the part spent in
 the discrete C++ stages (``_run_engine``: beam set-up, frustum query, engine) and the rest
-(torch rebuild of the directions from provenance, horizon clip), plus candidates per beam
+(rebuild of the directions from provenance, horizon clip), plus candidates per beam
 (frustum-query hits), beams, polygons per point.
 
     python benchmarks/bench_shadow_beams.py                 # writes results/shadow_beams.json

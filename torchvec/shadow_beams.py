@@ -325,10 +325,10 @@ def _directions(tri, pts, t) -> torch.Tensor:
     counts = t["offsets"][1:] - t["offsets"][:-1]
     vbeam = torch.repeat_interleave(t["pbeam"], counts)
     grad = (tri.requires_grad or pts.requires_grad) and torch.is_grad_enabled()
-    piece_dirs, win_dirs, raw, sine = _ShadowDirections.apply(
+    piece_dirs, win_dirs, raw, plane_sines = _ShadowDirections.apply(
         tri, pts, t["point"], t["frame"], t["window"], t["hull"], t["hull_size"], t["near"], t["pieces"],
         t["piece_beam"], prov, vbeam)
-    sines = [sine] if grad else None
+    sines = [plane_sines] if grad else None
     rebuilt = _unit(raw)
     engine = _unit(t["dirs"])
     half = t["window"][vbeam, 2:].amax(1)
