@@ -381,6 +381,25 @@ void traverse(const std::vector<SceneBvhNode>& nodes, const std::vector<std::int
 
 }  // namespace
 
+bool segment_meets_box(const double* lo, const double* hi, double margin, const double* origin, const double* dir,
+                       double tmax) {
+  // Slabs: t in [t0, t1] inside the grown box along every axis.
+  double t0 = 0.0, t1 = tmax;
+  for (int k = 0; k < 3; ++k) {
+    const double l = lo[k] - margin - origin[k], h = hi[k] + margin - origin[k];
+    if (dir[k] == 0.0) {
+      if (l > 0.0 || h < 0.0) return false;
+      continue;
+    }
+    const double inv = 1.0 / dir[k];
+    double a = l * inv, b = h * inv;
+    if (a > b) std::swap(a, b);
+    t0 = std::max(t0, a), t1 = std::min(t1, b);
+    if (t0 > t1) return false;
+  }
+  return true;
+}
+
 std::string SceneBvh::query_one(const BeamBatch& beam, const BehindCull* cull, std::vector<std::int64_t>& hits,
                                 SceneBvhScratch& scratch, const NodeFilter* filter) const {
   if (beam.count != 1 || beam.k < 3 || beam.k > kMaxWindowCorners) return "query_one needs one beam of 3 to 62 corners";
@@ -394,24 +413,7 @@ std::string SceneBvh::query_one(const BeamBatch& beam, const BehindCull* cull, s
 void SceneBvh::segment_leaves(const double* origin, const double* dir, double tmax, double margin,
                               std::vector<std::int64_t>& out, SceneBvhScratch& scratch) const {
   if (nodes_.empty()) return;
-  // Slabs: t in [t0, t1] inside the grown box along every axis (a zero direction
-  // component needs the origin inside that slab).
-  auto meets = [&](const SceneBvhNode& node) {
-    double t0 = 0.0, t1 = tmax;
-    for (int k = 0; k < 3; ++k) {
-      const double lo = node.lo[k] - margin - origin[k], hi = node.hi[k] + margin - origin[k];
-      if (dir[k] == 0.0) {
-        if (lo > 0.0 || hi < 0.0) return false;
-        continue;
-      }
-      const double inv = 1.0 / dir[k];
-      double a = lo * inv, b = hi * inv;
-      if (a > b) std::swap(a, b);
-      t0 = std::max(t0, a), t1 = std::min(t1, b);
-      if (t0 > t1) return false;
-    }
-    return true;
-  };
+  auto meets = [&](const SceneBvhNode& node) { return segment_meets_box(node.lo, node.hi, margin, origin, dir, tmax); };
   auto& stack = scratch.stack;
   stack.clear();
   stack.emplace_back(0, 0);

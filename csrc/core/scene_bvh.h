@@ -90,6 +90,11 @@ struct SceneBvhScratch {
   std::vector<std::pair<std::int32_t, std::uint64_t>> stack;
 };
 
+// Whether the segment origin + t dir, 0 <= t <= tmax, meets the box [lo, hi] grown by
+// `margin` on every side (slabs; a zero direction component needs the origin in that slab).
+bool segment_meets_box(const double* lo, const double* hi, double margin, const double* origin, const double* dir,
+                       double tmax);
+
 class SceneBvh {
  public:
   // Build over n triangles ([n][3][3] float64, copied). Throws std::invalid_argument for

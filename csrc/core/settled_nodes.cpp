@@ -308,20 +308,7 @@ bool SettledNodes::covers(const std::vector<SettledNode>& settled, const BeamVie
   // image plane lies at distance >= 1 from the point; the subtree lies within the reach
   // its top node's margin was computed for).
   auto meets = [&](const SceneBvhNode& node, double margin) {
-    double t0 = 0.0, t1 = std::numeric_limits<double>::infinity();
-    for (int k = 0; k < 3; ++k) {
-      const double lo = node.lo[k] - margin - b.p[k], hi = node.hi[k] + margin - b.p[k];
-      if (dir[k] == 0.0) {
-        if (lo > 0.0 || hi < 0.0) return false;
-        continue;
-      }
-      const double inv = 1.0 / dir[k];
-      double ta = lo * inv, tb = hi * inv;
-      if (ta > tb) std::swap(ta, tb);
-      t0 = std::max(t0, ta), t1 = std::min(t1, tb);
-      if (t0 > t1) return false;
-    }
-    return true;
+    return segment_meets_box(node.lo, node.hi, margin, b.p, dir, std::numeric_limits<double>::infinity());
   };
   for (const SettledNode& sn : settled) {
     if (q.x < sn.x0 || q.x > sn.x1 || q.y < sn.y0 || q.y > sn.y1) continue;
