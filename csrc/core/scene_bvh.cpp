@@ -381,25 +381,6 @@ void traverse(const std::vector<SceneBvhNode>& nodes, const std::vector<std::int
 
 }  // namespace
 
-bool segment_meets_box(const double* lo, const double* hi, double margin, const double* origin, const double* dir,
-                       double tmax) {
-  // Slabs: t in [t0, t1] inside the grown box along every axis.
-  double t0 = 0.0, t1 = tmax;
-  for (int k = 0; k < 3; ++k) {
-    const double l = lo[k] - margin - origin[k], h = hi[k] + margin - origin[k];
-    if (dir[k] == 0.0) {
-      if (l > 0.0 || h < 0.0) return false;
-      continue;
-    }
-    const double inv = 1.0 / dir[k];
-    double a = l * inv, b = h * inv;
-    if (a > b) std::swap(a, b);
-    t0 = std::max(t0, a), t1 = std::min(t1, b);
-    if (t0 > t1) return false;
-  }
-  return true;
-}
-
 std::string SceneBvh::query_one(const BeamBatch& beam, const BehindCull* cull, std::vector<std::int64_t>& hits,
                                 SceneBvhScratch& scratch, const NodeFilter* filter) const {
   if (beam.count != 1 || beam.k < 3 || beam.k > kMaxWindowCorners) return "query_one needs one beam of 3 to 62 corners";

@@ -29,6 +29,7 @@
 // that miss the frustum by at most about delta (touching it within rounding).
 #pragma once
 
+#include <algorithm>
 #include <cstdint>
 #include <string>
 #include <utility>
@@ -92,8 +93,24 @@ struct SceneBvhScratch {
 
 // Whether the segment origin + t dir, 0 <= t <= tmax, meets the box [lo, hi] grown by
 // `margin` on every side (slabs; a zero direction component needs the origin in that slab).
-bool segment_meets_box(const double* lo, const double* hi, double margin, const double* origin, const double* dir,
-                       double tmax);
+inline bool segment_meets_box(const double* lo, const double* hi, double margin, const double* origin, const double* dir,
+                       double tmax) {
+  // Slabs: t in [t0, t1] inside the grown box along every axis.
+  double t0 = 0.0, t1 = tmax;
+  for (int k = 0; k < 3; ++k) {
+    const double l = lo[k] - margin - origin[k], h = hi[k] + margin - origin[k];
+    if (dir[k] == 0.0) {
+      if (l > 0.0 || h < 0.0) return false;
+      continue;
+    }
+    const double inv = 1.0 / dir[k];
+    double a = l * inv, b = h * inv;
+    if (a > b) std::swap(a, b);
+    t0 = std::max(t0, a), t1 = std::min(t1, b);
+    if (t0 > t1) return false;
+  }
+  return true;
+}
 
 class SceneBvh {
  public:
