@@ -313,7 +313,8 @@ class _ShadowDirections(torch.autograd.Function):
     def backward(ctx, grad_pieces, grad_win, grad_raw, grad_sines):
         tri, pts, piece_dirs, win_dirs, *tables = ctx.saved_tensors
         grad_pieces = torch.zeros_like(piece_dirs) if grad_pieces is None else grad_pieces.contiguous()
-        grad_raw = torch.zeros(tables[-2].shape[0], 3, dtype=torch.float64) if grad_raw is None else grad_raw.contiguous()
+        provenance = tables[-2]
+        grad_raw = torch.zeros(provenance.shape[0], 3, dtype=torch.float64) if grad_raw is None else grad_raw.contiguous()
         g_tri, g_pts = torch.ops.torchvec.shadow_beam_directions_backward(grad_pieces, grad_raw, piece_dirs, win_dirs, tri,
                                                                           pts, *tables)
         return (g_tri, g_pts) + (None,) * len(tables)

@@ -47,6 +47,11 @@ inline void box_reach(const double* lo, const double* hi, const double* p, doubl
   half_diag = std::sqrt(h2);
 }
 
+// Corner c (bits: x, y, z at their high end) of the box [lo, hi].
+inline void box_corner(const double* lo, const double* hi, int c, double* x) {
+  x[0] = (c & 1) ? hi[0] : lo[0], x[1] = (c & 2) ? hi[1] : lo[1], x[2] = (c & 4) ? hi[2] : lo[2];
+}
+
 // Unit normal and inradius of face f; false when it is degenerate.
 bool face_shape(const double* t, double* n, double& inradius) {
   double e1[3], e2[3], e3[3];
@@ -188,7 +193,8 @@ void SettledNodes::build(const SceneBvh& bvh, const double* triangles, const std
       }
     } else {
       for (int c = 0; c < 8; ++c) {
-        const double x[3] = {(c & 1) ? in.hi[0] : in.lo[0], (c & 2) ? in.hi[1] : in.lo[1], (c & 4) ? in.hi[2] : in.lo[2]};
+        double x[3];
+        box_corner(in.lo, in.hi, c, x);
         extend(x);
       }
     }
@@ -227,18 +233,15 @@ int SettledNodes::side(std::int32_t node, const BeamView& b, double& min_cos) co
 
 bool SettledNodes::settles(std::int32_t node, const BeamView& b, double min_cos) const {
   const Info& in = info_[std::size_t(node)];
-  double dist, half_diag;
-  box_reach(in.lo, in.hi, b.p, dist, half_diag);
-  const double reach = dist + half_diag;
+  const double reach = ring_reach(in, b.p);
   const double guard = kGuard * (1.0 - kRelativeSlack);
   // The projection of a box wholly in front of the point lies in the hull of its corners'.
   for (int c = 0; c < 8; ++c) {
-    const double x[3] = {(c & 1) ? in.hi[0] : in.lo[0], (c & 2) ? in.hi[1] : in.lo[1], (c & 4) ? in.hi[2] : in.lo[2]};
-    double d[3];
+    double x[3], d[3], px, py, w;
+    box_corner(in.lo, in.hi, c, x);
     sub3(x, b.p, d);
-    const double z = dot3(b.a, d);
-    if (!(z > b.near + kRelativeSlack * reach)) return false;
-    const double px = (dot3(b.u, d) / z - b.cx) * b.inv_hx, py = (dot3(b.v, d) / z - b.cy) * b.inv_hy;
+    if (!(dot3(b.a, d) > b.near + kRelativeSlack * reach)) return false;
+    project_point(b, d, px, py, w);
     if (!(std::fabs(px) < guard && std::fabs(py) < guard)) return false;
   }
   // A disc of radius r seen at distance <= reach, tilted to cosine >= min_cos, projects
@@ -251,12 +254,10 @@ bool SettledNodes::settles(std::int32_t node, const BeamView& b, double min_cos)
 bool SettledNodes::ring_beyond(std::int32_t node, const double* p, const double* normal, double offset, double sign,
                                double tol) const {
   const Info& in = info_[std::size_t(node)];
-  double dist, half_diag;
-  box_reach(in.lo, in.hi, p, dist, half_diag);
-  const double need = tol + kRelativeSlack * (dist + half_diag);
+  const double need = tol + kRelativeSlack * ring_reach(in, p);
   for (int c = 0; c < 8; ++c) {
-    const double x[3] = {(c & 1) ? in.hi[0] : in.lo[0], (c & 2) ? in.hi[1] : in.lo[1], (c & 4) ? in.hi[2] : in.lo[2]};
-    double d[3];
+    double x[3], d[3];
+    box_corner(in.lo, in.hi, c, x);
     sub3(x, p, d);
     if (!(sign * (dot3(normal, d) - offset) > need)) return false;
   }
@@ -270,11 +271,10 @@ SettledNode SettledNodes::settled(std::int32_t node, int side, const BeamView& b
   const SceneBvhNode& box = bvh_->nodes()[std::size_t(node)];
   double x0 = std::numeric_limits<double>::infinity(), y0 = x0, x1 = -x0, y1 = -x0;
   for (int c = 0; c < 8; ++c) {
-    const double x[3] = {(c & 1) ? box.hi[0] : box.lo[0], (c & 2) ? box.hi[1] : box.lo[1], (c & 4) ? box.hi[2] : box.lo[2]};
-    double d[3];
+    double x[3], d[3], px, py, w;
+    box_corner(box.lo, box.hi, c, x);
     sub3(x, b.p, d);
-    const double z = dot3(b.a, d);
-    const double px = (dot3(b.u, d) / z - b.cx) * b.inv_hx, py = (dot3(b.v, d) / z - b.cy) * b.inv_hy;
+    project_point(b, d, px, py, w);
     x0 = std::min(x0, px), x1 = std::max(x1, px), y0 = std::min(y0, py), y1 = std::max(y1, py);
   }
   // Within the guard box (settles): these fit i64 with room to spare.

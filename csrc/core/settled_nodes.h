@@ -31,6 +31,7 @@
 // nor a cover changes the light.
 #pragma once
 
+#include <cmath>
 #include <cstdint>
 #include <vector>
 
@@ -50,14 +51,21 @@ struct BeamView {
   double near = 0.0;
 };
 
-// The projection of corners d[j] (relative to the point) into xyz rows (x, y, depth): one
-// division per corner, reciprocals for the rest (shadow_beams.cpp's pieces use this too,
-// and a cover triangle must round exactly as theirs).
+// The projection of a point d relative to the beam's point: engine x, y, and the
+// reciprocal depth w = 1 / a.d. One division, reciprocals for the rest (divisions
+// dominated the shadow beams' candidate loop); shadow_beams.cpp's pieces use this too,
+// and a cover triangle must round exactly as theirs.
+inline void project_point(const BeamView& b, const double* d, double& x, double& y, double& w) {
+  w = 1.0 / (b.a[0] * d[0] + b.a[1] * d[1] + b.a[2] * d[2]);
+  x = ((b.u[0] * d[0] + b.u[1] * d[1] + b.u[2] * d[2]) * w - b.cx) * b.inv_hx;
+  y = ((b.v[0] * d[0] + b.v[1] * d[1] + b.v[2] * d[2]) * w - b.cy) * b.inv_hy;
+}
+
+// Corners d[j] (relative to the point) into xyz rows (x, y, depth -1 / a.d).
 inline void project_corners(const BeamView& b, const double (*d)[3], double (*xyz)[3]) {
   for (int j = 0; j < 3; ++j) {
-    const double w = 1.0 / (b.a[0] * d[j][0] + b.a[1] * d[j][1] + b.a[2] * d[j][2]);
-    xyz[j][0] = ((b.u[0] * d[j][0] + b.u[1] * d[j][1] + b.u[2] * d[j][2]) * w - b.cx) * b.inv_hx;
-    xyz[j][1] = ((b.v[0] * d[j][0] + b.v[1] * d[j][1] + b.v[2] * d[j][2]) * w - b.cy) * b.inv_hy;
+    double w;
+    project_point(b, d[j], xyz[j][0], xyz[j][1], w);
     xyz[j][2] = -w;
   }
 }
@@ -115,6 +123,11 @@ class SettledNodes {
     std::int64_t mesh;
     bool usable;
   };
+  // The farthest a corner of the ring's box lies from p.
+  static double ring_reach(const Info& in, const double* p) {
+    const double w[3] = {p[0] - in.center[0], p[1] - in.center[1], p[2] - in.center[2]};
+    return std::sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2]) + in.half_diag;
+  }
   const SceneBvh* bvh_ = nullptr;
   const double* triangles_ = nullptr;
   std::vector<Info> info_;

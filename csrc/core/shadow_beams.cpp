@@ -27,6 +27,15 @@ namespace {
 // Projected pieces whose doubled area is below this fraction of their squared size are
 // segments (as in torchvec/projection.py): dropped.
 constexpr double kDegenerateRelArea = 1e-15;
+
+// Whether a projected triangle (x, y, depth rows) is a segment by that measure.
+bool flat_projection(const double (*xyz)[3]) {
+  const double e1x = xyz[1][0] - xyz[0][0], e1y = xyz[1][1] - xyz[0][1];
+  const double e2x = xyz[2][0] - xyz[0][0], e2y = xyz[2][1] - xyz[0][1];
+  const double area2 = std::fabs(e1x * e2y - e1y * e2x);
+  const double size2 = std::max(e1x * e1x + e1y * e1y, e2x * e2x + e2y * e2y);
+  return !(area2 > kDegenerateRelArea * size2);
+}
 // Smaller batches run on the calling thread: waking a thread team costs more than they
 // take, and on a loaded machine it may cost milliseconds (10x slower tests were measured).
 constexpr std::int64_t kMinParallelPoints = 256;
@@ -709,11 +718,7 @@ bool run_beam_once(const ShadowInputs& in, const ShadowBeams& beams, std::int64_
   auto add_piece = [&](const Piece& pc, const double (*d)[3], std::int64_t label) -> bool {
     double xyz[3][3];
     project_corners(view, d, xyz);
-    const double e1x = xyz[1][0] - xyz[0][0], e1y = xyz[1][1] - xyz[0][1];
-    const double e2x = xyz[2][0] - xyz[0][0], e2y = xyz[2][1] - xyz[0][1];
-    const double area2 = std::fabs(e1x * e2y - e1y * e2x);
-    const double size2 = std::max(e1x * e1x + e1y * e1y, e2x * e2x + e2y * e2y);
-    if (!(area2 > kDegenerateRelArea * size2)) return true;
+    if (flat_projection(xyz)) return true;
     // Misses the light's outline: the engine would drop it. The window lies in [-1, 1]^2,
     // so a triangle beside that square misses it (the common case, and a cheap test).
     const double x0 = std::min({xyz[0][0], xyz[1][0], xyz[2][0]}), x1 = std::max({xyz[0][0], xyz[1][0], xyz[2][0]});
@@ -911,11 +916,7 @@ bool run_beam_once(const ShadowInputs& in, const ShadowBeams& beams, std::int64_
         project_corners(view, d, xyz);
         Point c[3];
         if (fixed_winding(&xyz[0][0], c) != sn.side) throw std::logic_error("settled face winds otherwise");
-        const double e1x = xyz[1][0] - xyz[0][0], e1y = xyz[1][1] - xyz[0][1];
-        const double e2x = xyz[2][0] - xyz[0][0], e2y = xyz[2][1] - xyz[0][1];
-        const double area2 = std::fabs(e1x * e2y - e1y * e2x);
-        const double size2 = std::max(e1x * e1x + e1y * e1y, e2x * e2x + e2y * e2y);
-        if (!(area2 > kDegenerateRelArea * size2)) throw std::logic_error("settled face degenerate");
+        if (flat_projection(xyz)) throw std::logic_error("settled face degenerate");
         if (in.emitter[f] >= 0) throw std::logic_error("settled face emits");
       }
     }
