@@ -17,9 +17,11 @@ from __future__ import annotations
 
 import torch
 
+from . import _C  # noqa: F401  (registers torch.ops.torchvec)
 from .mesh_adjacency import weld_corners
+from .validation import check_float_tensor
 
-__all__ = ["closed_surface_ids"]
+__all__ = ["closed_surface_ids", "interior_boxes"]
 
 
 def _is_closed(tri: torch.Tensor, vid: torch.Tensor) -> int:
@@ -73,3 +75,35 @@ def closed_surface_ids(triangles: torch.Tensor, face_offsets: torch.Tensor,
         if hi > lo:
             out[lo:hi] = _is_closed(tri[lo:hi], vid[lo:hi]) * (o + 1)
     return out
+
+
+def interior_boxes(triangles: torch.Tensor, closed: torch.Tensor) -> torch.Tensor:
+    """Axis-aligned boxes proved to lie inside the closed surfaces, for shadow beams.
+
+    A shading point whose segments to every corner of a light all pass through one such
+    box sees none of the light: past the box each segment must leave the surface, through
+    a face, before it reaches the light (when the light's faces stay outside the surface's
+    bounding box). Shadow beams make no beam there (``csrc/core/interior_boxes.h`` gives
+    the proof and how the boxes are found and certified); on the spot cow that settles
+    about half of the wholly shadowed beams, the dearest ones, before they start.
+
+    Args:
+        triangles: float ``[F, 3, 3]`` world-space triangles of every object (detached here).
+        closed: int64 ``[F]`` from :func:`closed_surface_ids`.
+
+    Returns:
+        float64 ``[M, 12]``: per box its lower and upper corner, then the lower and upper
+        corner of its surface's bounding box. Surfaces of fewer than 64 faces get none.
+        The ``interior_boxes`` argument of
+        :func:`torchvec.shadow_beams.visible_light_polygons`.
+
+    Raises:
+        ValueError: wrong shapes, NaN/inf in ``triangles``.
+        TypeError: wrong dtypes.
+    """
+    tri = check_float_tensor(triangles, "triangles", (None, 3, 3))
+    if not isinstance(closed, torch.Tensor) or closed.dtype != torch.int64:
+        raise TypeError(f"closed must be an int64 tensor, got {getattr(closed, 'dtype', type(closed).__name__)}")
+    if closed.shape != (tri.shape[0],):
+        raise ValueError(f"closed must have shape [{tri.shape[0]}], got {list(closed.shape)}")
+    return torch.ops.torchvec.interior_boxes(tri, closed.detach().cpu().contiguous())

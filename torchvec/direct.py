@@ -46,7 +46,7 @@ from dataclasses import dataclass
 
 import torch
 
-from .closed_meshes import closed_surface_ids
+from .closed_meshes import closed_surface_ids, interior_boxes
 from .mesh_adjacency import face_neighbors, weld_corners
 from .pixel_beams import pixel_polygons
 from .pixel_groups import (
@@ -95,6 +95,9 @@ class SurfaceTable:
         neighbors: int64 ``[F, 3]`` the face across each edge
             (:func:`torchvec.mesh_adjacency.face_neighbors`), which lets shadow beams cut
             out only the occluders along the outline of their union.
+        interior: float64 ``[M, 12]`` boxes inside the closed surfaces
+            (:func:`torchvec.closed_meshes.interior_boxes`), which settle wholly shadowed
+            beams before they are made.
     """
 
     triangles: torch.Tensor
@@ -108,6 +111,7 @@ class SurfaceTable:
     radiance: torch.Tensor
     closed: torch.Tensor
     neighbors: torch.Tensor
+    interior: torch.Tensor
 
     @property
     def num_faces(self) -> int:
@@ -169,11 +173,11 @@ def surface_table(scene) -> SurfaceTable:
         specular.append(s_rows)
         radiance.append(item.face_radiance().to(f64) if isinstance(item, AreaLight) else zeros3)
     corners = weld_corners(geo.triangles)  # one weld for both tables below
+    closed = closed_surface_ids(geo.triangles, geo.face_offsets, corner_ids=corners)
     return SurfaceTable(
         geo.triangles, geo.object_index, geo.emitter, torch.cat(kind), torch.cat(two_sided),
         torch.cat(albedo), torch.cat(alpha), torch.cat(specular), torch.cat(radiance),
-        closed_surface_ids(geo.triangles, geo.face_offsets, corner_ids=corners),
-        face_neighbors(geo.triangles, corner_ids=corners),
+        closed, face_neighbors(geo.triangles, corner_ids=corners), interior_boxes(geo.triangles, closed),
     )
 
 
@@ -182,7 +186,7 @@ def _light_polygons(table: SurfaceTable, points, normals, own_face):
     from .shadow_beams import visible_light_polygons
 
     return visible_light_polygons(table.triangles, table.emitter, points, normals, own_face, closed=table.closed,
-                                  neighbors=table.neighbors)
+                                  neighbors=table.neighbors, interior_boxes=table.interior)
 
 
 def shade_members(

@@ -162,6 +162,18 @@ def _index_tensor(x, name: str, *shape: int) -> torch.Tensor:
     return x.contiguous()
 
 
+def _box_table(boxes) -> torch.Tensor:
+    if not isinstance(boxes, torch.Tensor):
+        raise TypeError(f"interior_boxes must be a torch.Tensor, got {type(boxes).__name__}")
+    if boxes.dtype != torch.float64:
+        raise TypeError(f"interior_boxes must be float64, got {boxes.dtype}")
+    if boxes.dim() != 2 or boxes.shape[1] != 12:
+        raise ValueError(f"interior_boxes must have shape [M, 12], got {list(boxes.shape)}")
+    if not bool(torch.isfinite(boxes).all()):
+        raise ValueError("interior_boxes must be finite")
+    return boxes.detach().cpu().contiguous()
+
+
 def _validate(triangles, emitter, points, normals, own_face, bvh):
     tri = as_float_tensor(triangles, "triangles", (None, 3, 3)).to(torch.float64)
     num_faces = tri.shape[0]
@@ -214,7 +226,8 @@ def _shift_pieces(prov: torch.Tensor, pieces_before: int) -> torch.Tensor:
 _BEAMS_QUERY_THE_TREE = True
 
 
-def _run_engine(tri_d, emitter, pts_d, nrm_d, own_face, bvh, subtract=True, closed=None, neighbors=None):
+def _run_engine(tri_d, emitter, pts_d, nrm_d, own_face, bvh, subtract=True, closed=None, neighbors=None,
+                interior_boxes=None):
     """The C++ stages over chunks of points; returns the concatenated tables."""
     out = {k: [] for k in ("point", "light", "frame", "window", "hull", "hull_size", "near", "dirs", "offsets", "pbeam", "face", "prov",
                            "pieces", "piece_beam")}
@@ -223,7 +236,7 @@ def _run_engine(tri_d, emitter, pts_d, nrm_d, own_face, bvh, subtract=True, clos
         sl = slice(s0, s0 + _POINTS_PER_CHUNK)
         p, n, o = pts_d[sl], nrm_d[sl], own_face[sl]
         point, light, frame, window, hull, hull_size, near, far, corners = torch.ops.torchvec.shadow_beam_setup(
-            tri_d, emitter, p, n, o, MAX_LIGHT_HALF_ANGLE)
+            tri_d, emitter, p, n, o, MAX_LIGHT_HALF_ANGLE, interior_boxes)
         if point.shape[0] == 0:
             continue
         if _BEAMS_QUERY_THE_TREE:
@@ -454,13 +467,18 @@ def _clip_to_horizon(dirs, offsets, side):
 
 
 @torch.library.register_fake("torchvec::shadow_beam_setup")
-def _shadow_beam_setup_fake(triangles, emitter, points, normals, own_face, max_half_angle):
+def _shadow_beam_setup_fake(triangles, emitter, points, normals, own_face, max_half_angle, interior_boxes=None):
     b = torch.library.get_ctx().new_dynamic_size()
     f, i = dict(dtype=torch.float64), dict(dtype=torch.int64)
     return (points.new_empty((b,), **i), points.new_empty((b,), **i), points.new_empty((b, 3, 3), **f),
             points.new_empty((b, 4), **f), points.new_empty((b, _MAX_WINDOW_HULL, 2), **f),
             points.new_empty((b,), **i), points.new_empty((b,), **f), points.new_empty((b,), **f),
             points.new_empty((b, 4, 3), **f))
+
+
+@torch.library.register_fake("torchvec::interior_boxes")
+def _interior_boxes_fake(triangles, closed):
+    return triangles.new_empty((torch.library.get_ctx().new_dynamic_size(), 12), dtype=torch.float64)
 
 
 @torch.library.register_fake("torchvec::shadow_beam_directions")
@@ -490,7 +508,7 @@ def _shadow_beam_polygons_fake(triangles, emitter, points, normals, own_face, be
 
 
 def visible_light_polygons(triangles, emitter, points, normals, own_face, bvh=None, *, closed=None, neighbors=None,
-                           subtract: bool = True) -> LightPolygons:
+                           interior_boxes=None, subtract: bool = True) -> LightPolygons:
     """Visible parts of the area lights' front faces from each shading point (paper §5.2).
 
     Args:
@@ -515,6 +533,12 @@ def visible_light_polygons(triangles, emitter, points, normals, own_face, bvh=No
             light left that an occluder covers: the same visible light, from cuts along
             the outline alone (``csrc/core/occluder_outline.h``). None cuts out every
             occluder.
+        interior_boxes: optional float64 ``[M, 12]`` from
+            :func:`torchvec.closed_meshes.interior_boxes` of these ``triangles``: boxes
+            inside closed surfaces (boxes found for other vertex positions prove nothing).
+            No beam is made towards a light that one of them proves hidden (every segment
+            from the point to the light passes through it): such a light would have given
+            no polygons. None proves nothing.
         subtract: where a beam's light is planar and every occluder lies wholly in front
             of its plane (the usual case), cut the occluders' outlines out of the light
             with no depth tests (faster, and an occluded light ends the beam early);
@@ -551,8 +575,10 @@ def visible_light_polygons(triangles, emitter, points, normals, own_face, bvh=No
         neighbors = _index_tensor(neighbors, "neighbors", tri.shape[0], 3)
         if bool(((neighbors < -1) | (neighbors >= tri.shape[0])).any()):
             raise ValueError(f"neighbors values must be -1 or a face index in [0, {tri.shape[0]})")
+    if interior_boxes is not None:
+        interior_boxes = _box_table(interior_boxes)
     t = _run_engine(tri_d, emitter, pts.detach().contiguous(), nrm.detach().contiguous(), own_face, bvh, bool(subtract),
-                    closed, neighbors)
+                    closed, neighbors, interior_boxes)
     if t is None or t["pbeam"].shape[0] == 0:
         return _empty()
     dirs = _directions(tri, pts, t)

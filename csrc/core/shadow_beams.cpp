@@ -10,6 +10,7 @@
 
 #include "face_side.h"
 #include "fixed_point.h"
+#include "interior_boxes.h"
 #include "occluder_outline.h"
 #include "provenance.h"
 #include "scene_bvh.h"
@@ -214,8 +215,8 @@ void split_beams(const ShadowInputs& in, const std::vector<std::int64_t>& faces,
   }
 }
 
-void setup_point(const ShadowInputs& in, const std::vector<std::vector<std::int64_t>>& by_light, std::int64_t s,
-                 double cos_max, PointBeams& res) {
+void setup_point(const ShadowInputs& in, const std::vector<std::vector<std::int64_t>>& by_light,
+                 const HiddenLights& hidden, std::int64_t s, double cos_max, PointBeams& res) {
   const double* p = in.points + 3 * s;
   const double* n = in.normals + 3 * s;
   std::vector<double> dirs;
@@ -235,6 +236,7 @@ void setup_point(const ShadowInputs& in, const std::vector<std::vector<std::int6
     bool above = false;
     for (std::size_t k = 0; k < m; ++k) above |= dot3(n, &dirs[3 * k]) > 0.0;
     if (!above) continue;  // the light is entirely below the horizon
+    if (hidden.hides(p, std::int64_t(l))) continue;  // behind a box inside a closed occluder
     double a[3] = {0.0, 0.0, 0.0};
     for (std::size_t k = 0; k < m; ++k) {
       const double l2 = norm3(&dirs[3 * k]);
@@ -1109,12 +1111,14 @@ void setup_shadow_beams(const ShadowInputs& in, double max_half_angle, ShadowBea
   if (!(max_half_angle > 0.0 && max_half_angle < 1.5707963267948966))
     throw std::invalid_argument("max_half_angle must be in (0, pi/2)");
   const auto by_light = faces_by_light(in);
+  HiddenLights hidden;
+  hidden.build(in, by_light, in.interior_boxes, in.num_interior_boxes);
   const double cos_max = std::cos(max_half_angle);
   std::vector<PointBeams> per(std::size_t(in.num_points));
 #ifdef TORCHVEC_WITH_OPENMP
 #pragma omp parallel for schedule(dynamic, 64) if (in.num_points >= kMinParallelPoints)
 #endif
-  for (std::int64_t s = 0; s < in.num_points; ++s) setup_point(in, by_light, s, cos_max, per[s]);
+  for (std::int64_t s = 0; s < in.num_points; ++s) setup_point(in, by_light, hidden, s, cos_max, per[s]);
   out = ShadowBeams{};
   for (const PointBeams& r : per) {
     append(out.point, r.beams.point);

@@ -89,6 +89,10 @@ struct ShadowInputs {
   // along the outline of their union (see occluder_outline below) and tests what is left
   // of the light against the rest: the same polygons from far fewer cuts.
   const std::int64_t* neighbors = nullptr;
+  // Optional [M][kInteriorBoxWidth]: boxes inside closed surfaces (interior_boxes.h).
+  // setup_shadow_beams makes no beam towards a light that one of them proves hidden.
+  const double* interior_boxes = nullptr;
+  std::int64_t num_interior_boxes = 0;
 };
 
 // Stage 1 result, one entry per beam (ordered by point, then light).

@@ -8,6 +8,7 @@
 #include <stdexcept>
 #include <vector>
 
+#include "core/interior_boxes.h"
 #include "core/scene_bvh.h"
 #include "core/shadow_beams.h"
 #include "core/shadow_directions.h"
@@ -52,8 +53,15 @@ tv::ShadowInputs shadow_inputs(const at::Tensor& triangles, const at::Tensor& em
 std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor>
 shadow_beam_setup(
     const at::Tensor& triangles, const at::Tensor& emitter, const at::Tensor& points, const at::Tensor& normals,
-    const at::Tensor& own_face, double max_half_angle) {
-  const tv::ShadowInputs in = shadow_inputs(triangles, emitter, points, normals, own_face);
+    const at::Tensor& own_face, double max_half_angle, const c10::optional<at::Tensor>& interior_boxes) {
+  tv::ShadowInputs in = shadow_inputs(triangles, emitter, points, normals, own_face);
+  if (interior_boxes.has_value()) {
+    check_cpu_contiguous(*interior_boxes, at::kDouble, "interior_boxes");
+    TORCH_CHECK_VALUE(interior_boxes->dim() == 2 && interior_boxes->size(1) == tv::kInteriorBoxWidth,
+                      "interior_boxes must have shape [M, ", tv::kInteriorBoxWidth, "], got ", interior_boxes->sizes());
+    in.interior_boxes = interior_boxes->data_ptr<double>();
+    in.num_interior_boxes = interior_boxes->size(0);
+  }
   tv::ShadowBeams b;
   try {
     tv::setup_shadow_beams(in, max_half_angle, b);
@@ -67,6 +75,19 @@ shadow_beam_setup(
           vector_to_tensor(b.hull_size, {n}, at::kLong),
           vector_to_tensor(b.near, {n}, at::kDouble),        vector_to_tensor(b.far, {n}, at::kDouble),
           vector_to_tensor(b.corners, {n, 4, 3}, at::kDouble)};
+}
+
+at::Tensor interior_boxes(const at::Tensor& triangles, const at::Tensor& closed) {
+  check_cpu_contiguous(triangles, at::kDouble, "triangles");
+  check_cpu_contiguous(closed, at::kLong, "closed");
+  TORCH_CHECK_VALUE(triangles.dim() == 3 && triangles.size(1) == 3 && triangles.size(2) == 3,
+                    "triangles must have shape [F, 3, 3], got ", triangles.sizes());
+  const std::int64_t f = triangles.size(0);
+  TORCH_CHECK_VALUE(closed.dim() == 1 && closed.size(0) == f, "closed must have shape [", f, "]");
+  std::vector<double> rows;
+  tv::find_interior_boxes(triangles.data_ptr<double>(), closed.data_ptr<std::int64_t>(), f, rows);
+  const std::int64_t m = std::int64_t(rows.size()) / tv::kInteriorBoxWidth;
+  return vector_to_tensor(rows, {m, tv::kInteriorBoxWidth}, at::kDouble);
 }
 
 namespace {
@@ -301,13 +322,14 @@ std::tuple<at::Tensor, at::Tensor> shadow_beam_directions_backward(
 TORCH_LIBRARY_FRAGMENT(torchvec, m) {
   m.def(
       "shadow_beam_setup(Tensor triangles, Tensor emitter, Tensor points, Tensor normals, Tensor own_face, "
-      "float max_half_angle) -> (Tensor point, Tensor light, Tensor frame, Tensor window, Tensor hull, "
+      "float max_half_angle, Tensor? interior_boxes=None) -> (Tensor point, Tensor light, Tensor frame, Tensor window, Tensor hull, "
       "Tensor hull_size, Tensor near, Tensor far, Tensor corners)");
   m.def(
       "shadow_beam_polygons(Tensor triangles, Tensor emitter, Tensor points, Tensor normals, Tensor own_face, "
       "Tensor beam_point, Tensor beam_light, Tensor frame, Tensor window, Tensor hull, Tensor hull_size, Tensor near, "
       "Tensor hit_offsets, Tensor hit_indices, bool subtract=True, Tensor? closed=None, Tensor? neighbors=None, Tensor? far=None) -> (Tensor directions, Tensor offsets, Tensor beam, Tensor face, Tensor provenance, "
       "Tensor pieces, Tensor piece_beam)");
+  m.def("interior_boxes(Tensor triangles, Tensor closed) -> Tensor");
   m.def(
       "shadow_beam_directions(Tensor triangles, Tensor points, Tensor beam_point, Tensor frame, Tensor window, "
       "Tensor hull, Tensor hull_size, Tensor near, Tensor pieces, Tensor piece_beam, Tensor provenance, "
@@ -321,6 +343,7 @@ TORCH_LIBRARY_FRAGMENT(torchvec, m) {
 
 TORCH_LIBRARY_IMPL(torchvec, CPU, m) {
   m.impl("shadow_beam_setup", &tvt::shadow_beam_setup);
+  m.impl("interior_boxes", &tvt::interior_boxes);
   m.impl("shadow_beam_polygons", &tvt::shadow_beam_polygons);
   m.impl("shadow_beam_directions", &tvt::shadow_beam_directions);
   m.impl("shadow_beam_directions_backward", &tvt::shadow_beam_directions_backward);
