@@ -177,3 +177,18 @@ def test_interior_boxes_are_validated():
     with pytest.raises(ValueError, match="interior_boxes"):
         torch.ops.torchvec.shadow_beam_setup(tris, emitter, pts, nrm, own, MAX_LIGHT_HALF_ANGLE,
                                              torch.zeros(2, 5, dtype=F64))
+
+
+@pytest.mark.parametrize("split_at,hidden", [(0.1, True), (-0.02, False)])
+def test_two_boxes_hide_the_parts_of_a_light(split_at, hidden):
+    # Neither box alone holds the light's shadow; together (overlapping) they do, part by
+    # part, and with a gap between them they do not.
+    light = quad(-0.3, 0.3, -0.3, 0.3, 3.0)
+    tris = torch.cat([light, torch.tensor([[[5.0, 5.0, 0.0], [6.0, 5.0, 0.0], [5.0, 6.0, 0.0]]], dtype=F64)])
+    emitter, pts = torch.tensor([0, 0, -1]), torch.zeros(1, 3, dtype=F64)
+    surface = ((-1, -1, 0.5), (1, 1, 2.5))
+    left = _hand_table((-1, -1, 1.2), (split_at, 1, 2), *surface)
+    right = _hand_table((-split_at, -1, 1.2), (1, 1, 2), *surface)
+    for one in (left, right):
+        assert len(_setup(tris, emitter, pts, UP, one)) == 1
+    assert (len(_setup(tris, emitter, pts, UP, torch.cat([left, right]))) == 0) == hidden

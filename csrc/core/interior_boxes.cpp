@@ -12,6 +12,8 @@ namespace tv {
 
 namespace {
 
+constexpr int kSeedStride = 2;
+
 struct Aabb {
   double lo[3], hi[3];
 };
@@ -112,9 +114,11 @@ class CellGrid {
   std::vector<std::array<int, 6>> boxes() const {
     const Prefix in(inside_, n_);
     std::vector<std::array<int, 6>> grown;
-    for (int x = 0; x < n_[0]; ++x)
-      for (int y = 0; y < n_[1]; ++y)
-        for (int z = 0; z < n_[2]; ++z)
+    // Seeds on every other cell along each axis: neighbouring seeds grow into nearly the
+    // same boxes, and growth was most of the search.
+    for (int x = 0; x < n_[0]; x += kSeedStride)
+      for (int y = 0; y < n_[1]; y += kSeedStride)
+        for (int z = 0; z < n_[2]; z += kSeedStride)
           if (inside_[index(x, y, z)]) grown.push_back(grow(in, {x, y, z, x + 1, y + 1, z + 1}));
     std::sort(grown.begin(), grown.end());
     grown.erase(std::unique(grown.begin(), grown.end()), grown.end());
@@ -277,6 +281,43 @@ void HiddenLights::build(const ShadowInputs& in, const std::vector<std::vector<s
   }
 }
 
+namespace {
+
+// Whether the segment p -> q passes through the box (slab test).
+bool segment_meets(const double* p, const double* q, const double* lo, const double* hi) {
+  double t0 = 0.0, t1 = 1.0;
+  for (int c = 0; c < 3; ++c) {
+    const double d = q[c] - p[c];
+    if (d == 0.0) {
+      if (!(p[c] > lo[c] && p[c] < hi[c])) return false;
+      continue;
+    }
+    double ta = (lo[c] - p[c]) / d, tb = (hi[c] - p[c]) / d;
+    if (ta > tb) std::swap(ta, tb);
+    t0 = std::max(t0, ta), t1 = std::min(t1, tb);
+    if (!(t0 < t1)) return false;
+  }
+  return true;
+}
+
+}  // namespace
+
+bool HiddenLights::hides_triangle(const double* p, const double* a, const double* b, const double* c,
+                                  const std::vector<std::int32_t>& near_enough, int depth) const {
+  for (const std::int32_t i : near_enough) {
+    const Box& box = boxes_[std::size_t(i)];
+    if (segment_meets(p, a, box.lo, box.hi) && segment_meets(p, b, box.lo, box.hi) &&
+        segment_meets(p, c, box.lo, box.hi))
+      return true;
+  }
+  if (depth == kLightSplits) return false;
+  // Different boxes may hide different parts: split at the midpoints, each part convex.
+  double ab[3], bc[3], ca[3];
+  for (int k = 0; k < 3; ++k) ab[k] = 0.5 * (a[k] + b[k]), bc[k] = 0.5 * (b[k] + c[k]), ca[k] = 0.5 * (c[k] + a[k]);
+  return hides_triangle(p, a, ab, ca, near_enough, depth + 1) && hides_triangle(p, ab, b, bc, near_enough, depth + 1) &&
+         hides_triangle(p, ca, bc, c, near_enough, depth + 1) && hides_triangle(p, ab, bc, ca, near_enough, depth + 1);
+}
+
 bool HiddenLights::hides(const double* p, std::int64_t l) const {
   if (l < 0 || std::size_t(l) >= usable_.size() || usable_[l].empty()) return false;
   const std::vector<double>& q = corners_[l];
@@ -285,6 +326,7 @@ bool HiddenLights::hides(const double* p, std::int64_t l) const {
     const double dx = q[k] - p[0], dy = q[k + 1] - p[1], dz = q[k + 2] - p[2];
     reach2 = std::max(reach2, dx * dx + dy * dy + dz * dz);
   }
+  std::vector<std::int32_t> near_enough;  // (setup_shadow_beams calls this from several threads)
   for (const std::int32_t i : usable_[l]) {
     const Box& b = boxes_[std::size_t(i)];
     double gap2 = 0.0;  // squared distance from p to the box
@@ -292,26 +334,12 @@ bool HiddenLights::hides(const double* p, std::int64_t l) const {
       const double g = std::max({b.lo[c] - p[c], 0.0, p[c] - b.hi[c]});
       gap2 += g * g;
     }
-    if (!(gap2 >= kNearRatio * kNearRatio * reach2)) continue;
-    bool all = true;
-    for (std::size_t k = 0; k < q.size() && all; k += 3) {
-      // Slab test of the segment p -> q_k against the box.
-      double t0 = 0.0, t1 = 1.0;
-      for (int c = 0; c < 3 && all; ++c) {
-        const double d = q[k + c] - p[c];
-        if (d == 0.0) {
-          all = p[c] > b.lo[c] && p[c] < b.hi[c];
-          continue;
-        }
-        double ta = (b.lo[c] - p[c]) / d, tb = (b.hi[c] - p[c]) / d;
-        if (ta > tb) std::swap(ta, tb);
-        t0 = std::max(t0, ta), t1 = std::min(t1, tb);
-        all = t0 < t1;
-      }
-    }
-    if (all) return true;
+    if (gap2 >= kNearRatio * kNearRatio * reach2) near_enough.push_back(i);
   }
-  return false;
+  if (near_enough.empty()) return false;
+  for (std::size_t k = 0; k < q.size(); k += 9)
+    if (!hides_triangle(p, &q[k], &q[k + 3], &q[k + 6], near_enough, 0)) return false;
+  return true;
 }
 
 }  // namespace tv

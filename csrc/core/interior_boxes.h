@@ -16,7 +16,10 @@
 // kNearRatio |q_j - p| from p, so the crossing is at least that fraction of the way to q,
 // ten times the beam's near plane (kNearFraction, shadow_beams.h): the beam would have
 // seen the blocking face. So the beam's light would be empty (up to sets of measure
-// zero: rays along a face's plane), and no beam is made.
+// zero: rays along a face's plane), and no beam is made. The argument holds for any
+// convex part of the light, so a light face that no one box hides is split at its edge
+// midpoints into four, each to be hidden by some box (to depth kLightSplits): near the
+// umbra's edge the body's boxes hide different parts of a light.
 //
 // Finding the boxes (find_interior_boxes): the surface's bounding box is cut into cubic
 // cells (kCellsPerSide along its longest side); a cell is free when no face's bounding
@@ -43,13 +46,16 @@ constexpr int kInteriorBoxWidth = 12;
 
 // Cells along the longest side of a surface's bounding box, boxes kept per surface, and
 // the fewest faces for which a surface gets boxes (a small mesh makes cheap beams).
-constexpr int kCellsPerSide = 32;
-constexpr int kBoxesPerSurface = 8;
+constexpr int kCellsPerSide = 48;
+constexpr int kBoxesPerSurface = 16;
 constexpr std::int64_t kMinFacesForBoxes = 64;
 constexpr double kShrink = 1e-6;
 // Least distance from the point to a box, as a fraction of the distance to the farthest
 // light corner.
 constexpr double kNearRatio = 1e-3;
+// A light face no single box hides is split in four, to this depth, for boxes to hide
+// each part (each part is convex, so the proof holds part by part).
+constexpr int kLightSplits = 3;
 
 // Boxes for every closed surface (`closed` as in ShadowInputs: +-m for the faces of
 // surface m >= 1, 0 for others) of at least kMinFacesForBoxes faces, appended to `out`
@@ -71,6 +77,10 @@ class HiddenLights {
   struct Box {
     double lo[3], hi[3];
   };
+  // Whether boxes hide triangle abc from p: one box all of it, or else (to depth
+  // kLightSplits) each quarter of it.
+  bool hides_triangle(const double* p, const double* a, const double* b, const double* c,
+                      const std::vector<std::int32_t>& near_enough, int depth) const;
   std::vector<Box> boxes_;
   std::vector<std::vector<std::int32_t>> usable_;  // per light: boxes whose surface its faces stay clear of
   std::vector<std::vector<double>> corners_;       // per light: its faces' corners, xyz
