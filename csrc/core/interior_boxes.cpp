@@ -326,7 +326,8 @@ bool HiddenLights::hides(const double* p, std::int64_t l) const {
     const double dx = q[k] - p[0], dy = q[k + 1] - p[1], dz = q[k + 2] - p[2];
     reach2 = std::max(reach2, dx * dx + dy * dy + dz * dz);
   }
-  std::vector<std::int32_t> near_enough;  // (setup_shadow_beams calls this from several threads)
+  thread_local std::vector<std::int32_t> near_enough;  // (setup_shadow_beams calls this from several threads)
+  near_enough.clear();
   for (const std::int32_t i : usable_[l]) {
     const Box& b = boxes_[std::size_t(i)];
     double gap2 = 0.0;  // squared distance from p to the box
@@ -336,7 +337,15 @@ bool HiddenLights::hides(const double* p, std::int64_t l) const {
     }
     if (gap2 >= kNearRatio * kNearRatio * reach2) near_enough.push_back(i);
   }
-  if (near_enough.empty()) return false;
+  // Every point of a hidden light is behind some box: first one point, the centre of its
+  // first face, which settles most lit points at one test per box.
+  const double centre[3] = {(q[0] + q[3] + q[6]) / 3.0, (q[1] + q[4] + q[7]) / 3.0, (q[2] + q[5] + q[8]) / 3.0};
+  bool behind = false;
+  for (std::size_t k = 0; k < near_enough.size() && !behind; ++k) {
+    const Box& b = boxes_[std::size_t(near_enough[k])];
+    behind = segment_meets(p, centre, b.lo, b.hi);
+  }
+  if (!behind) return false;
   for (std::size_t k = 0; k < q.size(); k += 9)
     if (!hides_triangle(p, &q[k], &q[k + 3], &q[k + 6], near_enough, 0)) return false;
   return true;

@@ -77,7 +77,7 @@ void image_basis(const double* a, double* u, double* v) {
 
 struct PointBeams {
   ShadowBeams beams;
-  std::vector<double> scratch;
+  std::vector<double> scratch, dirs;
 };
 
 // Counter-clockwise convex hull (Andrew's monotone chain, collinear points dropped) of the
@@ -219,7 +219,7 @@ void setup_point(const ShadowInputs& in, const std::vector<std::vector<std::int6
                  const HiddenLights& hidden, std::int64_t s, double cos_max, PointBeams& res) {
   const double* p = in.points + 3 * s;
   const double* n = in.normals + 3 * s;
-  std::vector<double> dirs;
+  std::vector<double>& dirs = res.dirs;
   for (std::size_t l = 0; l < by_light.size(); ++l) {
     dirs.clear();
     for (const std::int64_t f : by_light[l]) {
@@ -1114,12 +1114,24 @@ void setup_shadow_beams(const ShadowInputs& in, double max_half_angle, ShadowBea
   HiddenLights hidden;
   hidden.build(in, by_light, in.interior_boxes, in.num_interior_boxes);
   const double cos_max = std::cos(max_half_angle);
-  std::vector<PointBeams> per(std::size_t(in.num_points));
+  // Blocks of points, each filling one table in point order: a table per point cost a
+  // third of the setup in allocations and copies.
+  constexpr std::int64_t kBlock = 64;
+  const std::int64_t num_blocks = (in.num_points + kBlock - 1) / kBlock;
+  std::vector<PointBeams> per(static_cast<std::size_t>(num_blocks));
 #ifdef TORCHVEC_WITH_OPENMP
-#pragma omp parallel for schedule(dynamic, 64) if (in.num_points >= kMinParallelPoints)
+#pragma omp parallel for schedule(dynamic, 1) if (in.num_points >= kMinParallelPoints)
 #endif
-  for (std::int64_t s = 0; s < in.num_points; ++s) setup_point(in, by_light, hidden, s, cos_max, per[s]);
+  for (std::int64_t k = 0; k < num_blocks; ++k) {
+    const std::int64_t end = std::min(in.num_points, (k + 1) * kBlock);
+    for (std::int64_t s = k * kBlock; s < end; ++s) setup_point(in, by_light, hidden, s, cos_max, per[k]);
+  }
   out = ShadowBeams{};
+  std::size_t total = 0;
+  for (const PointBeams& r : per) total += r.beams.point.size();
+  out.point.reserve(total), out.light.reserve(total), out.frame.reserve(9 * total), out.window.reserve(4 * total);
+  out.hull.reserve(2 * kMaxWindowHull * total), out.hull_size.reserve(total), out.near.reserve(total);
+  out.far.reserve(total), out.corners.reserve(12 * total);
   for (const PointBeams& r : per) {
     append(out.point, r.beams.point);
     append(out.light, r.beams.light);
