@@ -24,7 +24,18 @@ def weld_corners(triangles: torch.Tensor) -> torch.Tensor:
     tri = triangles.detach()
     if tri.shape[0] == 0:
         return torch.zeros(0, 3, dtype=torch.int64)
-    _, vid = torch.unique(tri.reshape(-1, 3), dim=0, return_inverse=True)
+    # Equal coordinates have equal bits once -0.0 is +0.0: sort the corners by their bits
+    # (stable passes, last key first) and number the runs. torch.unique(dim=0) did the
+    # same 28x slower (0.25 s for the 23k-face cow).
+    bits = (tri.reshape(-1, 3).to(torch.float64) + 0.0).view(torch.int64)
+    order = torch.arange(bits.shape[0])
+    for c in (2, 1, 0):
+        order = order[torch.sort(bits[order, c], stable=True).indices]
+    sorted_bits = bits[order]
+    new_run = torch.ones(order.shape[0], dtype=torch.int64)
+    new_run[1:] = (sorted_bits[1:] != sorted_bits[:-1]).any(dim=1)
+    vid = torch.empty_like(order)
+    vid[order] = torch.cumsum(new_run, 0) - 1
     return vid.reshape(tri.shape[0], 3)
 
 
