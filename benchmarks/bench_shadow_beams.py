@@ -14,8 +14,12 @@ resolved), ``subtract`` (occluders' outlines cut out of the planar light),
 ``subtract+closed`` (also leaving out the closed cow's far layer) and
 ``subtract+closed+outline`` (cutting out only the occluders along the outline of their union,
 ``torchvec.mesh_adjacency``: the renderer's default, each beam querying the scene BVH itself)
-and ``outline-lists`` (the same, fed with one batched frustum query's candidate lists, as
-before the beams queried the tree: ``torchvec.shadow_beams._BEAMS_QUERY_THE_TREE``).
+``outline-lists`` (the same, fed with one batched frustum query's candidate lists, as
+before the beams queried the tree: ``torchvec.shadow_beams._BEAMS_QUERY_THE_TREE``) and
+``outline+boxes`` (the renderer's default: no beam where a box inside the closed cow
+proves the light hidden, ``torchvec.closed_meshes.interior_boxes``; the boxes are found
+once per case, outside the timing, as the renderer finds them once per render). Times per
+beam divide by the beams made without boxes in every mode.
 
 For each case, path and thread count (OMP_NUM_THREADS=1 and 2, one subprocess each, since the
 OpenMP team size is fixed at start-up) it reports the best of ``--repeats`` runs: wall and
@@ -48,7 +52,8 @@ SPOT = ROOT / "torchvec" / "data" / "meshes" / "spot.obj"
 # visible_light_polygons keyword arguments of each occlusion path (closed: filled in per scene).
 MODES = {"depth": dict(subtract=False), "subtract": dict(subtract=True), "subtract+closed": dict(subtract=True, closed=True),
          "subtract+closed+outline": dict(subtract=True, closed=True, neighbors=True),
-         "outline-lists": dict(subtract=True, closed=True, neighbors=True, lists=True)}
+         "outline-lists": dict(subtract=True, closed=True, neighbors=True, lists=True),
+         "outline+boxes": dict(subtract=True, closed=True, neighbors=True, boxes=True)}
 
 
 def _parse_args(argv=None):
@@ -120,7 +125,7 @@ def _worker(args) -> dict:
     import torch
 
     import torchvec.shadow_beams as sb
-    from torchvec.closed_meshes import closed_surface_ids
+    from torchvec.closed_meshes import closed_surface_ids, interior_boxes
     from torchvec.mesh_adjacency import face_neighbors
     from torchvec.scene_bvh import SceneBVH
 
@@ -148,6 +153,7 @@ def _worker(args) -> dict:
         cand = (hits.offsets[1:] - hits.offsets[:-1]).double()
         closed = closed_surface_ids(tris, torch.tensor([0, tris.shape[0] - 4, tris.shape[0]]))
         neighbors = face_neighbors(tris)
+        boxes = interior_boxes(tris, closed)
         us = 1e6 / max(beams, 1)
         out[case] = dict(points=args.points, beams=beams,
                          candidates_per_beam=dict(mean=float(cand.mean()), median=float(cand.median()),
@@ -161,6 +167,8 @@ def _worker(args) -> dict:
                     kw["closed"] = closed
                 if kw.get("neighbors"):
                     kw["neighbors"] = neighbors
+                if kw.pop("boxes", False):
+                    kw["interior_boxes"] = boxes
                 engine_time[:] = [0.0, 0.0]
                 w0, c0 = time.perf_counter(), time.process_time()
                 lp = sb.visible_light_polygons(tris, emitter, pts, nrm, own, bvh=bvh, **kw)
