@@ -385,6 +385,41 @@ def test_vector_irradiance_gradients():
     assert torch.autograd.gradgradcheck(lambda x: vector_irradiance(x, offs), (base,))
 
 
+def test_vector_irradiance_kernels_match_the_torch_formulation(monkeypatch):
+    # The C++ forward and backward (float64 CPU) against the torch formulas they replace,
+    # on random polygons plus edges in both series branches and an empty polygon.
+    pi = importlib.import_module("torchvec.shading.polygon_irradiance")  # the module, not the function
+
+    v, offsets = _upper_polygons(40)
+    tiny = torch.tensor([[0.3, 0.1, 1.0], [0.35, 0.1, 1.0], [0.35, 0.1001, 1.0], [0.0, 0.5, 1.0]], dtype=F64)
+    v = torch.cat([v, tiny])
+    offsets = torch.cat([offsets, offsets[-1:], offsets[-1:] + 4])
+    w = torch.randn(offsets.shape[0] - 1, 3, generator=torch.Generator().manual_seed(3), dtype=F64)
+
+    def value_and_grad():
+        x = v.clone().requires_grad_(True)
+        f = vector_irradiance(x, offsets)
+        (f * w).sum().backward()
+        return f.detach(), x.grad
+
+    f_cpp, g_cpp = value_and_grad()
+    monkeypatch.setattr(pi, "_native", lambda vertices: False)
+    f_ref, g_ref = value_and_grad()
+    assert torch.allclose(f_cpp, f_ref, rtol=0, atol=1e-15)
+    assert torch.allclose(g_cpp, g_ref, rtol=1e-12, atol=1e-13)
+    assert bool((f_cpp[-2] == 0).all())  # the empty polygon
+
+
+def test_vector_irradiance_kernels_check_their_input():
+    v, offsets = _upper_polygons(3)
+    with pytest.raises(ValueError, match="offsets"):
+        torch.ops.torchvec.vector_irradiance(v, offsets + 1)
+    with pytest.raises(ValueError, match="vertices"):
+        torch.ops.torchvec.vector_irradiance(v[:, :2].contiguous(), offsets)
+    with pytest.raises(ValueError, match="grad_out"):
+        torch.ops.torchvec.vector_irradiance_backward(v, offsets, torch.zeros(2, 3, dtype=F64))
+
+
 def test_vector_irradiance_wants_ragged_input():
     with pytest.raises(ValueError, match="offsets"):
         vector_irradiance(torch.ones(2, 3, 3, dtype=F64), None)

@@ -1,8 +1,10 @@
 """Horizon clipping and the analytic irradiance of spherical polygons (paper Eq. 10).
 
 This is the Lambertian half of area-light shading (paper §5.2) and the integrator that the
-LTC specular term (paper Eq. 14) applies to a transformed polygon. It is pure PyTorch and
-does not use the C++ engine.
+LTC specular term (paper Eq. 14) applies to a transformed polygon. It is pure PyTorch, and
+works without the C++ engine; where the engine is built, the vector form factor (the
+renderer's Lambertian term) runs its float64 CPU forward and backward in C++
+(``csrc/core/vector_irradiance.h``: the same formulas, one pass each).
 
 The integral is Lambert's contour formula (Baum et al. 1989; paper Eq. 10):
 
@@ -21,6 +23,13 @@ import math
 
 import torch
 
+try:  # the C++ kernels for float64 CPU input; the subpackage works without them (pure torch)
+    from .. import _C  # noqa: F401  (registers torch.ops.torchvec)
+
+    _HAVE_KERNELS = True
+except ImportError:
+    _HAVE_KERNELS = False
+
 __all__ = ["clip_polygon_to_horizon", "polygon_irradiance", "vector_irradiance"]
 
 _INV_TWO_PI = 1.0 / (2.0 * math.pi)
@@ -32,6 +41,11 @@ _INV_TWO_PI = 1.0 / (2.0 * math.pi)
 # (relative error ~ eps/θ²), so its series is used up to θ = 0.1 (truncation < 1e-11).
 _G_SERIES_BELOW = 1e-3
 _K_SERIES_BELOW = 0.1
+
+
+def _native(vertices: torch.Tensor) -> bool:
+    """Whether the C++ kernels take these vertices (float64 on the CPU)."""
+    return _HAVE_KERNELS and vertices.dtype == torch.float64 and vertices.device.type == "cpu"
 
 
 def _polygon_index(offsets: torch.Tensor, num_vertices: int):
@@ -238,8 +252,10 @@ class _VectorIrradiance(torch.autograd.Function):
     @staticmethod
     def forward(ctx, vertices, offsets):
         num_polygons = offsets.shape[0] - 1
-        out = vertices.new_zeros(num_polygons, 3)
         ctx.save_for_backward(vertices, offsets)
+        if _native(vertices):
+            return torch.ops.torchvec.vector_irradiance(vertices.contiguous(), offsets.to(torch.int64).contiguous())
+        out = vertices.new_zeros(num_polygons, 3)
         if vertices.shape[0] == 0:
             return out
         poly, nxt = _polygon_index(offsets, vertices.shape[0])
@@ -253,6 +269,11 @@ class _VectorIrradiance(torch.autograd.Function):
             return None, None
         if vertices.shape[0] == 0:
             return torch.zeros_like(vertices), None
+        # The C++ pass is not differentiable: a second derivative (grad mode on here, as
+        # under create_graph=True) takes the torch formulation below.
+        if _native(vertices) and grad_out.dtype == torch.float64 and not torch.is_grad_enabled():
+            return torch.ops.torchvec.vector_irradiance_backward(
+                vertices.contiguous(), offsets.to(torch.int64).contiguous(), grad_out.contiguous()), None
         poly, nxt = _polygon_index(offsets, vertices.shape[0])
         la, lb, ua, ub, c, sin, cos, theta, sin_safe, t2, g = _edge_geometry(vertices, vertices[nxt])
         k = _k_of_theta(sin, cos, theta, sin_safe, t2).unsqueeze(1)
@@ -319,3 +340,14 @@ def polygon_irradiance(vertices: torch.Tensor, offsets: torch.Tensor | None = No
         flat, offs = _clip_ragged(flat, offs)
     out = _PolygonIrradiance.apply(flat, offs)
     return out[0] if layout == "single" else out
+
+
+if _HAVE_KERNELS:
+
+    @torch.library.register_fake("torchvec::vector_irradiance")
+    def _vector_irradiance_fake(vertices, offsets):
+        return vertices.new_empty((offsets.shape[0] - 1, 3))
+
+    @torch.library.register_fake("torchvec::vector_irradiance_backward")
+    def _vector_irradiance_backward_fake(vertices, offsets, grad_out):
+        return torch.empty_like(vertices)
