@@ -303,6 +303,7 @@ def test_chunks_of_points_give_the_same_result(monkeypatch):
     own = torch.full((40,), -1)
     whole = visible_light_polygons(tris, emitter, pts, nrm, own)
     monkeypatch.setattr(sb, "_POINTS_PER_CHUNK", 7)
+    monkeypatch.setattr(sb, "_POINTS_PER_TRACED_CHUNK", 7)
     chunked = visible_light_polygons(tris, emitter, pts, nrm, own)
     for name in ("offsets", "point", "face", "light"):
         assert torch.equal(getattr(whole, name), getattr(chunked, name)), name

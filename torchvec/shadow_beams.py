@@ -96,8 +96,12 @@ MAX_LIGHT_HALF_ANGLE = math.radians(80.0)
 # Corners of the engine's window per beam (kept in sync with kMaxWindowHull in
 # csrc/core/shadow_beams.h).
 _MAX_WINDOW_HULL = 16
-# Shading points per batch of beams: bounds the memory of the frustum-query hit lists.
+# Shading points per batch of beams: bounds the memory of the frustum-query hit lists
+# (the path with candidate lists). Beams that query the tree themselves keep no lists, and
+# each batch rebuilds per-call tables (the settled-node bounds: 4.5 ms for the 23k-face
+# cow), so they take bigger batches.
 _POINTS_PER_CHUNK = 4096
+_POINTS_PER_TRACED_CHUNK = 32768
 # Unit normals are accepted within this relative error.
 _UNIT_TOLERANCE = 1e-6
 # Largest difference between a rebuilt unit direction and the engine's, relative to the
@@ -232,8 +236,9 @@ def _run_engine(tri_d, emitter, pts_d, nrm_d, own_face, bvh, subtract=True, clos
     out = {k: [] for k in ("point", "light", "frame", "window", "hull", "hull_size", "near", "dirs", "offsets", "pbeam", "face", "prov",
                            "pieces", "piece_beam")}
     num_beams = num_pieces = num_verts = 0
-    for s0 in range(0, pts_d.shape[0], _POINTS_PER_CHUNK):
-        sl = slice(s0, s0 + _POINTS_PER_CHUNK)
+    chunk = _POINTS_PER_TRACED_CHUNK if _BEAMS_QUERY_THE_TREE else _POINTS_PER_CHUNK
+    for s0 in range(0, pts_d.shape[0], chunk):
+        sl = slice(s0, s0 + chunk)
         p, n, o = pts_d[sl], nrm_d[sl], own_face[sl]
         point, light, frame, window, hull, hull_size, near, far, corners = torch.ops.torchvec.shadow_beam_setup(
             tri_d, emitter, p, n, o, MAX_LIGHT_HALF_ANGLE, interior_boxes)

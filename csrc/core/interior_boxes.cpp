@@ -59,6 +59,7 @@ class CellGrid {
     double ext = 0.0;
     for (int c = 0; c < 3; ++c) ext = std::max(ext, bounds.hi[c] - bounds.lo[c]);
     h_ = ext / kCellsPerSide;
+    if (!usable()) return;  // a surface of one point (not closed: it encloses no volume)
     for (int c = 0; c < 3; ++c) n_[c] = std::clamp(int(std::ceil((bounds.hi[c] - bounds.lo[c]) / h_)), 1, kCellsPerSide);
     inside_.assign(std::size_t(n_[0]) * n_[1] * n_[2], 0);
   }

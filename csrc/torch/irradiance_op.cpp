@@ -4,31 +4,13 @@
 #include <torch/library.h>
 #include <torch/torch.h>
 
-#include "core/polygon_areas.h"
 #include "core/vector_irradiance.h"
 #include "torch/tensor_utils.h"
 
 namespace tvt {
 
-namespace {
-
-void check_spherical_polygons(const at::Tensor& vertices, const at::Tensor& offsets) {
-  check_cpu_contiguous(vertices, at::kDouble, "vertices");
-  check_cpu_contiguous(offsets, at::kLong, "offsets");
-  TORCH_CHECK_VALUE(vertices.dim() == 2 && vertices.size(1) == 3, "vertices must have shape [V, 3], got ",
-                    vertices.sizes());
-  TORCH_CHECK_VALUE(offsets.dim() == 1 && offsets.size(0) >= 1, "offsets must have shape [P + 1], got ",
-                    offsets.sizes());
-  const std::int64_t bad = tv::check_polygon_offsets(offsets.data_ptr<std::int64_t>(), offsets.size(0) - 1,
-                                                     vertices.size(0));
-  TORCH_CHECK_VALUE(bad < 0, "offsets must rise from 0 to the vertex count ", vertices.size(0),
-                    " without decreasing; entry ", bad, " breaks that");
-}
-
-}  // namespace
-
 at::Tensor vector_irradiance(const at::Tensor& vertices, const at::Tensor& offsets) {
-  check_spherical_polygons(vertices, offsets);
+  check_ragged_polygons(vertices, offsets, 3);
   const std::int64_t p = offsets.size(0) - 1;
   at::Tensor out = at::empty({p, 3}, at::kDouble);
   tv::vector_irradiance(vertices.data_ptr<double>(), offsets.data_ptr<std::int64_t>(), p, out.data_ptr<double>());
@@ -37,7 +19,7 @@ at::Tensor vector_irradiance(const at::Tensor& vertices, const at::Tensor& offse
 
 at::Tensor vector_irradiance_backward(const at::Tensor& vertices, const at::Tensor& offsets,
                                       const at::Tensor& grad_out) {
-  check_spherical_polygons(vertices, offsets);
+  check_ragged_polygons(vertices, offsets, 3);
   const std::int64_t p = offsets.size(0) - 1;
   check_cpu_contiguous(grad_out, at::kDouble, "grad_out");
   TORCH_CHECK_VALUE(grad_out.dim() == 2 && grad_out.size(0) == p && grad_out.size(1) == 3,

@@ -8,25 +8,8 @@
 
 namespace tvt {
 
-namespace {
-
-void check_polygons(const at::Tensor& vertices, const at::Tensor& offsets) {
-  check_cpu_contiguous(vertices, at::kDouble, "vertices");
-  check_cpu_contiguous(offsets, at::kLong, "offsets");
-  TORCH_CHECK_VALUE(vertices.dim() == 2 && vertices.size(1) == 2, "vertices must have shape [V, 2], got ",
-                    vertices.sizes());
-  TORCH_CHECK_VALUE(offsets.dim() == 1 && offsets.size(0) >= 1, "offsets must have shape [P + 1], got ",
-                    offsets.sizes());
-  const std::int64_t bad = tv::check_polygon_offsets(offsets.data_ptr<std::int64_t>(), offsets.size(0) - 1,
-                                                     vertices.size(0));
-  TORCH_CHECK_VALUE(bad < 0, "offsets must rise from 0 to the vertex count ", vertices.size(0),
-                    " without decreasing; entry ", bad, " breaks that");
-}
-
-}  // namespace
-
 at::Tensor polygon_areas(const at::Tensor& vertices, const at::Tensor& offsets) {
-  check_polygons(vertices, offsets);
+  check_ragged_polygons(vertices, offsets, 2);
   const std::int64_t p = offsets.size(0) - 1;
   at::Tensor areas = at::empty({p}, at::kDouble);
   tv::polygon_areas(vertices.data_ptr<double>(), offsets.data_ptr<std::int64_t>(), p, areas.data_ptr<double>());
@@ -34,7 +17,7 @@ at::Tensor polygon_areas(const at::Tensor& vertices, const at::Tensor& offsets) 
 }
 
 at::Tensor polygon_areas_backward(const at::Tensor& vertices, const at::Tensor& offsets, const at::Tensor& grad_areas) {
-  check_polygons(vertices, offsets);
+  check_ragged_polygons(vertices, offsets, 2);
   const std::int64_t p = offsets.size(0) - 1;
   check_cpu_contiguous(grad_areas, at::kDouble, "grad_areas");
   TORCH_CHECK_VALUE(grad_areas.dim() == 1 && grad_areas.size(0) == p, "grad_areas must have shape [", p, "], got ",

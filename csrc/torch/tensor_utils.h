@@ -7,6 +7,7 @@
 #include <tuple>
 #include <vector>
 
+#include "core/polygon_areas.h"
 #include "core/vectorizer.h"
 
 namespace tvt {
@@ -16,6 +17,20 @@ inline void check_cpu_contiguous(const at::Tensor& t, at::ScalarType dtype, cons
   TORCH_CHECK(t.scalar_type() == dtype, name, " must have dtype ", c10::toString(dtype), ", got ",
               c10::toString(t.scalar_type()));
   TORCH_CHECK(t.is_contiguous(), name, " must be contiguous");
+}
+
+// Ragged polygons: vertices float64 [V, width], offsets int64 [P + 1] rising from 0 to V.
+inline void check_ragged_polygons(const at::Tensor& vertices, const at::Tensor& offsets, std::int64_t width) {
+  check_cpu_contiguous(vertices, at::kDouble, "vertices");
+  check_cpu_contiguous(offsets, at::kLong, "offsets");
+  TORCH_CHECK_VALUE(vertices.dim() == 2 && vertices.size(1) == width, "vertices must have shape [V, ", width,
+                    "], got ", vertices.sizes());
+  TORCH_CHECK_VALUE(offsets.dim() == 1 && offsets.size(0) >= 1, "offsets must have shape [P + 1], got ",
+                    offsets.sizes());
+  const std::int64_t bad = tv::check_polygon_offsets(offsets.data_ptr<std::int64_t>(), offsets.size(0) - 1,
+                                                     vertices.size(0));
+  TORCH_CHECK_VALUE(bad < 0, "offsets must rise from 0 to the vertex count ", vertices.size(0),
+                    " without decreasing; entry ", bad, " breaks that");
 }
 
 template <class T>
