@@ -192,3 +192,55 @@ def test_two_boxes_hide_the_parts_of_a_light(split_at, hidden):
     for one in (left, right):
         assert len(_setup(tris, emitter, pts, UP, one)) == 1
     assert (len(_setup(tris, emitter, pts, UP, torch.cat([left, right]))) == 0) == hidden
+
+
+def test_render_with_and_without_boxes_agrees(monkeypatch):
+    # The renderer finds the boxes itself (SurfaceTable.interior): a ball in front of an
+    # area light over a ground, its umbra in view. Image and gradients (ball and light
+    # vertices) must be those of the render that proves nothing.
+    import trimesh
+
+    import torchvec
+    from torchvec import direct
+    from torchvec.camera import Camera
+
+    ball = trimesh.creation.icosphere(subdivisions=3, radius=0.3)
+    ground_v = torch.tensor([[-30.0, -30.0, 0.0], [30.0, -30.0, 0.0], [0.0, 30.0, 0.0]], dtype=F64)
+    light_v = torch.tensor([[-0.15, -0.15, 1.6], [0.15, -0.15, 1.6], [0.15, 0.15, 1.6], [-0.15, 0.15, 1.6]], dtype=F64)
+    # From the side and low, under the ball: its umbra on the ground is in view.
+    cam = Camera.look_at(torch.tensor([1.2, 0.05, 0.35], dtype=F64), torch.tensor([0.0, 0.0, 0.05], dtype=F64),
+                         torch.tensor([0.0, 0.0, 1.0], dtype=F64), fov=60.0, width=10, height=10)
+    w = torch.rand(10, 10, 3, generator=torch.Generator().manual_seed(0), dtype=F64)
+
+    def run():
+        ball_v = torch.tensor(ball.vertices + [0.0, 0.0, 0.7], dtype=F64, requires_grad=True)
+        lv = light_v.clone().requires_grad_(True)
+        scene = torchvec.Scene(
+            [torchvec.Mesh(ground_v, torch.tensor([[0, 1, 2]]), torchvec.Diffuse((0.8, 0.8, 0.8)), name="ground"),
+             torchvec.Mesh(ball_v, torch.tensor(ball.faces), torchvec.Diffuse((0.5, 0.5, 0.5)), name="ball")],
+            [torchvec.AreaLight(lv, torch.tensor([[0, 2, 1], [0, 3, 2]]), radiance=(3.0, 3.0, 3.0), name="light")],
+            camera=cam)
+        img = torchvec.render(scene, mode="direct")
+        (img * w).sum().backward()
+        return img.detach(), ball_v.grad, lv.grad
+
+    import torchvec.shadow_beams as sb
+
+    beams = []
+    engine = sb._run_engine
+
+    def counting(*args, **kw):
+        t = engine(*args, **kw)
+        beams.append(0 if t is None else t["point"].shape[0])
+        return t
+
+    monkeypatch.setattr(sb, "_run_engine", counting)
+    with_boxes = run()
+    made_with = sum(beams)
+    beams.clear()
+    monkeypatch.setattr(direct, "interior_boxes", lambda tri, closed: torch.zeros(0, 12, dtype=F64))
+    without = run()
+    assert sum(beams) - made_with >= 5, (made_with, sum(beams))  # the boxes settled beams in the umbra
+    assert bool((without[0] > 0.005).any())  # lit ground in view too
+    for a, b in zip(with_boxes, without):
+        assert torch.allclose(a, b, rtol=0, atol=1e-12), (a - b).abs().max()
