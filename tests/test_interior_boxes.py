@@ -11,7 +11,7 @@ import torch
 
 from test_occluder_outline import sphere
 from test_settled_nodes import _bumpy_sphere
-from test_shadow_beams import UP, box, quad
+from test_shadow_beams import UP, box, irradiance, quad
 from torchvec.closed_meshes import closed_surface_ids, interior_boxes
 from torchvec.mesh_adjacency import face_neighbors
 from torchvec.shadow_beams import MAX_LIGHT_HALF_ANGLE, visible_light_polygons
@@ -73,6 +73,15 @@ def _setup(tris, emitter, pts, normals, boxes=None):
     return set(zip(out[0].tolist(), out[1].tolist()))
 
 
+def _only(lp, light):
+    """The polygons of one light."""
+    keep = lp.light == light
+    counts = (lp.offsets[1:] - lp.offsets[:-1])[keep]
+    vkeep = torch.repeat_interleave(keep, lp.offsets[1:] - lp.offsets[:-1])
+    offsets = torch.cat([torch.zeros(1, dtype=torch.int64), torch.cumsum(counts, 0)])
+    return type(lp)(lp.directions[vkeep], offsets, lp.point[keep], lp.face[keep], lp.light[keep])
+
+
 def _ball_scene(seed):
     # Two quad lights over a ground; between them a bumpy sphere of 5k faces, big enough
     # for umbrae, and a small closed box.
@@ -101,10 +110,13 @@ def test_beams_left_out_would_have_seen_no_light(seed):
     full = visible_light_polygons(tris, emitter, pts, nrm, own, **kw)
     lit = set(zip(full.point.tolist(), full.light.tolist()))
     assert not (lit & removed)
-    # With them, the same polygons.
+    # With them, the same light per point and light, from fewer cuts: no fold inside the
+    # occluders' union splits the lit pieces (HiddenLights::shades), so fewer vertices.
     fast = visible_light_polygons(tris, emitter, pts, nrm, own, interior_boxes=boxes, **kw)
-    assert torch.equal(fast.offsets, full.offsets) and torch.equal(fast.point, full.point)
-    assert torch.allclose(fast.directions, full.directions, rtol=0, atol=1e-15)
+    for light in (0, 1):
+        a, b = (irradiance(_only(lp, light), nrm) for lp in (fast, full))
+        assert torch.allclose(a, b, rtol=0, atol=1e-12), (a - b).abs().max()
+    assert fast.directions.shape[0] < full.directions.shape[0]
 
 
 def test_points_on_the_occluder_and_lights_inside_its_bounds():

@@ -247,7 +247,7 @@ def _run_engine(tri_d, emitter, pts_d, nrm_d, own_face, bvh, subtract=True, clos
         if _BEAMS_QUERY_THE_TREE:
             dirs, offsets, pbeam, face, prov, pieces, piece_beam = bvh._tree.shadow_beam_polygons(
                 tri_d, emitter, p, n, o, point, light, frame, window, hull, hull_size, near, far, subtract, closed,
-                neighbors)
+                neighbors, interior_boxes)
         else:
             # With closed meshes, no near plane in the query: the C++ stage must see the faces
             # of a closed mesh that come nearer to the point than the beam's near plane.
@@ -255,7 +255,7 @@ def _run_engine(tri_d, emitter, pts_d, nrm_d, own_face, bvh, subtract=True, clos
             hits = bvh.query_batch(p[point], corners, query_near, far, axes=frame[:, 2].contiguous())
             dirs, offsets, pbeam, face, prov, pieces, piece_beam = torch.ops.torchvec.shadow_beam_polygons(
                 tri_d, emitter, p, n, o, point, light, frame, window, hull, hull_size, near, hits.offsets, hits.indices,
-                subtract, closed, neighbors, far)
+                subtract, closed, neighbors, far, interior_boxes)
         out["point"].append(point + s0)
         out["light"].append(light)
         out["frame"].append(frame)
@@ -503,7 +503,7 @@ def _shadow_beam_directions_backward_fake(grad_piece_dirs, grad_vertex_dirs, pie
 @torch.library.register_fake("torchvec::shadow_beam_polygons")
 def _shadow_beam_polygons_fake(triangles, emitter, points, normals, own_face, beam_point, beam_light, frame, window,
                                hull, hull_size, near, hit_offsets, hit_indices, subtract=True, closed=None,
-                               neighbors=None, far=None):
+                               neighbors=None, far=None, interior_boxes=None):
     ctx = torch.library.get_ctx()
     v, p, q = ctx.new_dynamic_size(), ctx.new_dynamic_size(), ctx.new_dynamic_size()
     f, i = dict(dtype=torch.float64), dict(dtype=torch.int64)
@@ -543,7 +543,9 @@ def visible_light_polygons(triangles, emitter, points, normals, own_face, bvh=No
             inside closed surfaces (boxes found for other vertex positions prove nothing).
             No beam is made towards a light that one of them proves hidden (every segment
             from the point to the light passes through it): such a light would have given
-            no polygons. None proves nothing.
+            no polygons. With ``neighbors``, the light is not cut along occluder edges
+            whose every direction passes a box (folds inside the occluders' union): the
+            same polygons from fewer cuts. None proves nothing.
         subtract: where a beam's light is planar and every occluder lies wholly in front
             of its plane (the usual case), cut the occluders' outlines out of the light
             with no depth tests (faster, and an occluded light ends the beam early);

@@ -4,6 +4,7 @@
 #include <array>
 #include <cmath>
 #include <cstdlib>
+#include <limits>
 #include <map>
 
 #include "shadow_beams.h"
@@ -301,6 +302,23 @@ bool segment_meets(const double* p, const double* q, const double* lo, const dou
   return true;
 }
 
+// Whether the ray from p through q (beyond p) passes through the box.
+bool ray_meets(const double* p, const double* q, const double* lo, const double* hi) {
+  double t0 = 0.0, t1 = std::numeric_limits<double>::infinity();
+  for (int c = 0; c < 3; ++c) {
+    const double d = q[c] - p[c];
+    if (d == 0.0) {
+      if (!(p[c] > lo[c] && p[c] < hi[c])) return false;
+      continue;
+    }
+    double ta = (lo[c] - p[c]) / d, tb = (hi[c] - p[c]) / d;
+    if (ta > tb) std::swap(ta, tb);
+    t0 = std::max(t0, ta), t1 = std::min(t1, tb);
+    if (!(t0 < t1)) return false;
+  }
+  return true;
+}
+
 }  // namespace
 
 bool HiddenLights::hides_triangle(const double* p, const double* a, const double* b, const double* c,
@@ -319,16 +337,15 @@ bool HiddenLights::hides_triangle(const double* p, const double* a, const double
          hides_triangle(p, ca, bc, c, near_enough, depth + 1) && hides_triangle(p, ab, bc, ca, near_enough, depth + 1);
 }
 
-bool HiddenLights::hides(const double* p, std::int64_t l) const {
-  if (l < 0 || std::size_t(l) >= usable_.size() || usable_[l].empty()) return false;
+void HiddenLights::near_boxes(const double* p, std::int64_t l, std::vector<std::int32_t>& out) const {
+  out.clear();
+  if (l < 0 || std::size_t(l) >= usable_.size() || usable_[l].empty()) return;
   const std::vector<double>& q = corners_[l];
   double reach2 = 0.0;  // squared distance to the farthest corner
   for (std::size_t k = 0; k < q.size(); k += 3) {
     const double dx = q[k] - p[0], dy = q[k + 1] - p[1], dz = q[k + 2] - p[2];
     reach2 = std::max(reach2, dx * dx + dy * dy + dz * dz);
   }
-  thread_local std::vector<std::int32_t> near_enough;  // (setup_shadow_beams calls this from several threads)
-  near_enough.clear();
   for (const std::int32_t i : usable_[l]) {
     const Box& b = boxes_[std::size_t(i)];
     double gap2 = 0.0;  // squared distance from p to the box
@@ -336,8 +353,24 @@ bool HiddenLights::hides(const double* p, std::int64_t l) const {
       const double g = std::max({b.lo[c] - p[c], 0.0, p[c] - b.hi[c]});
       gap2 += g * g;
     }
-    if (gap2 >= kNearRatio * kNearRatio * reach2) near_enough.push_back(i);
+    if (gap2 >= kNearRatio * kNearRatio * reach2) out.push_back(i);
   }
+}
+
+bool HiddenLights::shades(const double* p, const std::vector<std::int32_t>& boxes, const double* a,
+                          const double* b) const {
+  for (const std::int32_t i : boxes) {
+    const Box& box = boxes_[std::size_t(i)];
+    if (ray_meets(p, a, box.lo, box.hi) && ray_meets(p, b, box.lo, box.hi)) return true;
+  }
+  return false;
+}
+
+bool HiddenLights::hides(const double* p, std::int64_t l) const {
+  thread_local std::vector<std::int32_t> near_enough;  // (setup_shadow_beams calls this from several threads)
+  near_boxes(p, l, near_enough);
+  if (near_enough.empty()) return false;
+  const std::vector<double>& q = corners_[l];
   // Every point of a hidden light is behind some box: first one point, the centre of its
   // first face, which settles most lit points at one test per box.
   const double centre[3] = {(q[0] + q[3] + q[6]) / 3.0, (q[1] + q[4] + q[7]) / 3.0, (q[2] + q[5] + q[8]) / 3.0};

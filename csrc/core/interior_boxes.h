@@ -24,13 +24,14 @@
 // Finding the boxes (find_interior_boxes): the surface's bounding box is cut into cubic
 // cells (kCellsPerSide along its longest side); a cell is free when no face's bounding
 // box meets it, and inside when free and a ray along x from its centre crosses the
-// surface with nonzero winding. Boxes grow from each inside cell over inside cells, and
-// the ones covering the most cells not yet covered are kept. That classification is only
-// a guide: each kept box is then certified on its own, exactly as the proof needs it,
-// by no face's bounding box meeting the box (closed comparison) and the generalized
-// winding number (sum of the faces' solid angles over 4 pi; an integer for a closed
-// surface, so 0.5 from either) at its centre. A box failing either is dropped. The box
-// kept is shrunk by kShrink of a cell, far beyond the rounding of the segment tests.
+// surface with nonzero winding. Boxes grow from every other inside cell over inside
+// cells, and the ones covering the most cells not yet covered are kept. That
+// classification is only a guide: each kept box is then certified on its own, exactly
+// as the proof needs it, by no face's bounding box meeting the box (closed comparison)
+// and the generalized winding number (sum of the faces' solid angles over 4 pi; an
+// integer for a closed surface, so 0.5 from either) at its centre. A box failing either
+// is dropped. The box kept is shrunk by kShrink of a cell, far beyond the rounding of
+// the segment tests.
 #pragma once
 
 #include <cstdint>
@@ -71,6 +72,15 @@ class HiddenLights {
              std::int64_t num_boxes);
   // True when a box proves that point p sees no part of light l.
   bool hides(const double* p, std::int64_t l) const;
+  // The boxes that may prove anything for p and light l: inside a surface the light's
+  // faces stay clear of, and at least kNearRatio of the farthest light corner away.
+  void near_boxes(const double* p, std::int64_t l, std::vector<std::int32_t>& out) const;
+  // Whether the rays from p through a and through b both pass one of `boxes` (from
+  // near_boxes(p, l)): then so does every ray through the segment ab, and each of those
+  // that reaches light l is blocked (the proof above). An occluder edge there lies
+  // inside the occluders' union wherever the light is: the outline method need not cut
+  // along it (shadow_beams.cpp), since no piece of light it would split is lit.
+  bool shades(const double* p, const std::vector<std::int32_t>& boxes, const double* a, const double* b) const;
   bool empty() const { return boxes_.empty(); }
 
  private:

@@ -75,7 +75,8 @@ void image_basis(const double* a, double* u, double* v) {
   cross3(u, a, v);
 }
 
-struct PointBeams {
+// The beams of a block of consecutive points, in point order, with the setup's scratch.
+struct BeamBlock {
   ShadowBeams beams;
   std::vector<double> scratch, dirs;
 };
@@ -161,7 +162,7 @@ void push_beam(ShadowBeams& b, const double* p, std::int64_t s, std::int64_t l, 
 // normal (n, +-t, +-b; the face -n is below the horizon). The faces tile the sphere, so
 // the pieces of the light add up exactly; their cuts are constant planes (WINDOW_EDGE).
 void split_beams(const ShadowInputs& in, const std::vector<std::int64_t>& faces, const double* p, const double* n,
-                 std::int64_t s, std::int64_t l, PointBeams& res) {
+                 std::int64_t s, std::int64_t l, BeamBlock& res) {
   double t[3], bt[3];
   image_basis(n, t, bt);
   const double* cube[3] = {n, t, bt};
@@ -216,7 +217,7 @@ void split_beams(const ShadowInputs& in, const std::vector<std::int64_t>& faces,
 }
 
 void setup_point(const ShadowInputs& in, const std::vector<std::vector<std::int64_t>>& by_light,
-                 const HiddenLights& hidden, std::int64_t s, double cos_max, PointBeams& res) {
+                 const HiddenLights& hidden, std::int64_t s, double cos_max, BeamBlock& res) {
   const double* p = in.points + 3 * s;
   const double* n = in.normals + 3 * s;
   std::vector<double>& dirs = res.dirs;
@@ -593,6 +594,7 @@ struct Tracer {
   const SceneBvh* bvh = nullptr;
   const SettledNodes* settled = nullptr;  // with neighbours and subtraction: subtrees a beam may settle
   const std::int64_t* cull_mesh = nullptr;  // [F]: in.closed, 0 for emitting faces (never left out)
+  const HiddenLights* hidden = nullptr;     // with in.interior_boxes: cut edges the outline method skips
 };
 
 struct Piece {
@@ -628,6 +630,7 @@ struct BeamScratch {
   std::vector<signed char> taken_side;  // their sides
   std::vector<SettledNode> settled;     // the same, sorted by first slot
   std::vector<std::int32_t> settled_stack;
+  std::vector<std::int32_t> shade_boxes;  // interior boxes near enough to prove for this beam
 };
 
 // Relative margin (of the scene's size and the point's distance from it) of the boxes
@@ -1002,10 +1005,22 @@ bool run_beam_once(const ShadowInputs& in, const ShadowBeams& beams, std::int64_
       if (role[i] == kRoleOccluder && (!outlined || cuts[i] == 0)) engine.subtract(i);
     }
     if (outlined) {
+      // A cut edge whose directions all pass an interior box lies inside the occluders'
+      // union wherever the light is (HiddenLights::shades): a fold, not the outline. No
+      // piece it would split is lit, and the point test tells inside from outside the
+      // same without it. (Under the spot cow: 28% of a partly lit beam's cuts, 90% of a
+      // wholly shadowed one's.)
+      ts.shade_boxes.clear();
+      if (tracer.hidden) tracer.hidden->near_boxes(p, l, ts.shade_boxes);
       for (const std::int64_t i : order) {
         if (engine.empty()) break;
+        const double* face = in.triangles + 9 * pieces[i].face;
+        const bool may_shade = !ts.shade_boxes.empty() && pieces[i].whole();
         for (int e = 0; e < 3; ++e) {
           if (!(cuts[i] >> e & 1u)) continue;
+          if (may_shade &&
+              tracer.hidden->shades(p, ts.shade_boxes, face + 3 * pieces[i].a[e], face + 3 * pieces[i].a[(e + 1) % 3]))
+            continue;
           if (!engine.cut_along(i, e)) {  // not reached: a regular occluder lies within the guard box
             engine.subtract(i);
             break;
@@ -1118,7 +1133,7 @@ void setup_shadow_beams(const ShadowInputs& in, double max_half_angle, ShadowBea
   // third of the setup in allocations and copies.
   constexpr std::int64_t kBlock = 64;
   const std::int64_t num_blocks = (in.num_points + kBlock - 1) / kBlock;
-  std::vector<PointBeams> per(static_cast<std::size_t>(num_blocks));
+  std::vector<BeamBlock> per(static_cast<std::size_t>(num_blocks));
 #ifdef TORCHVEC_WITH_OPENMP
 #pragma omp parallel for schedule(dynamic, 1) if (in.num_points >= kMinParallelPoints)
 #endif
@@ -1128,11 +1143,11 @@ void setup_shadow_beams(const ShadowInputs& in, double max_half_angle, ShadowBea
   }
   out = ShadowBeams{};
   std::size_t total = 0;
-  for (const PointBeams& r : per) total += r.beams.point.size();
+  for (const BeamBlock& r : per) total += r.beams.point.size();
   out.point.reserve(total), out.light.reserve(total), out.frame.reserve(9 * total), out.window.reserve(4 * total);
   out.hull.reserve(2 * kMaxWindowHull * total), out.hull_size.reserve(total), out.near.reserve(total);
   out.far.reserve(total), out.corners.reserve(12 * total);
-  for (const PointBeams& r : per) {
+  for (const BeamBlock& r : per) {
     append(out.point, r.beams.point);
     append(out.light, r.beams.light);
     append(out.frame, r.beams.frame);
@@ -1151,7 +1166,12 @@ namespace {
 void run_beams(const ShadowInputs& in, const ShadowBeams& beams, const std::int64_t* hit_offsets,
                const std::int64_t* hit_indices, const Tracer& tracer, bool subtract, ShadowPolygons& out) {
   const std::int64_t nb = beams.count();
-  const LightPlanes planes = light_planes(in, faces_by_light(in));
+  const auto by_light = faces_by_light(in);
+  const LightPlanes planes = light_planes(in, by_light);
+  HiddenLights hidden;
+  hidden.build(in, by_light, in.interior_boxes, in.num_interior_boxes);
+  Tracer traced = tracer;
+  if (!hidden.empty()) traced.hidden = &hidden;
   std::vector<BeamResult> per(static_cast<std::size_t>(nb));
 #ifdef TORCHVEC_WITH_OPENMP
 #pragma omp parallel if (nb >= kMinParallelBeams)
@@ -1165,7 +1185,7 @@ void run_beams(const ShadowInputs& in, const ShadowBeams& beams, const std::int6
     for (std::int64_t b = 0; b < nb; ++b) {
       const std::int64_t* hits = hit_indices ? hit_indices + hit_offsets[b] : nullptr;
       const std::int64_t num_hits = hit_indices ? hit_offsets[b + 1] - hit_offsets[b] : 0;
-      run_beam(in, beams, b, hits, num_hits, subtract, planes, tracer, ts, engine, per[b]);
+      run_beam(in, beams, b, hits, num_hits, subtract, planes, traced, ts, engine, per[b]);
     }
   }
   for (std::int64_t b = 0; b < nb; ++b)

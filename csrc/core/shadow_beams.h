@@ -90,7 +90,9 @@ struct ShadowInputs {
   // of the light against the rest: the same polygons from far fewer cuts.
   const std::int64_t* neighbors = nullptr;
   // Optional [M][kInteriorBoxWidth]: boxes inside closed surfaces (interior_boxes.h).
-  // setup_shadow_beams makes no beam towards a light that one of them proves hidden.
+  // setup_shadow_beams makes no beam towards a light that one of them proves hidden, and
+  // the outline path does not cut along edges that one of them shades (folds inside the
+  // occluders' union).
   const double* interior_boxes = nullptr;
   std::int64_t num_interior_boxes = 0;
 };

@@ -145,9 +145,11 @@ struct SceneBvhClass : torch::CustomClassHolder {
                                             const at::Tensor& window, const at::Tensor& hull,
                                             const at::Tensor& hull_size, const at::Tensor& near, const at::Tensor& far,
                                             bool subtract, const std::optional<at::Tensor>& closed,
-                                            const std::optional<at::Tensor>& neighbors) {
+                                            const std::optional<at::Tensor>& neighbors,
+                                            const std::optional<at::Tensor>& interior_boxes) {
     return shadow_beam_polygons_traced(bvh, triangles, emitter, points, normals, own_face, beam_point, beam_light,
-                                       frame, window, hull, hull_size, near, far, subtract, closed, neighbors);
+                                       frame, window, hull, hull_size, near, far, subtract, closed, neighbors,
+                                       interior_boxes);
   }
 
   std::int64_t num_triangles() { return bvh.num_triangles(); }

@@ -50,18 +50,26 @@ tv::ShadowInputs shadow_inputs(const at::Tensor& triangles, const at::Tensor& em
 
 }  // namespace
 
+namespace {
+
+// The optional box table (interior_boxes.h), checked; `in` gains it.
+void take_interior_boxes(tv::ShadowInputs& in, const c10::optional<at::Tensor>& interior_boxes) {
+  if (!interior_boxes.has_value()) return;
+  check_cpu_contiguous(*interior_boxes, at::kDouble, "interior_boxes");
+  TORCH_CHECK_VALUE(interior_boxes->dim() == 2 && interior_boxes->size(1) == tv::kInteriorBoxWidth,
+                    "interior_boxes must have shape [M, ", tv::kInteriorBoxWidth, "], got ", interior_boxes->sizes());
+  in.interior_boxes = interior_boxes->data_ptr<double>();
+  in.num_interior_boxes = interior_boxes->size(0);
+}
+
+}  // namespace
+
 std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor>
 shadow_beam_setup(
     const at::Tensor& triangles, const at::Tensor& emitter, const at::Tensor& points, const at::Tensor& normals,
     const at::Tensor& own_face, double max_half_angle, const c10::optional<at::Tensor>& interior_boxes) {
   tv::ShadowInputs in = shadow_inputs(triangles, emitter, points, normals, own_face);
-  if (interior_boxes.has_value()) {
-    check_cpu_contiguous(*interior_boxes, at::kDouble, "interior_boxes");
-    TORCH_CHECK_VALUE(interior_boxes->dim() == 2 && interior_boxes->size(1) == tv::kInteriorBoxWidth,
-                      "interior_boxes must have shape [M, ", tv::kInteriorBoxWidth, "], got ", interior_boxes->sizes());
-    in.interior_boxes = interior_boxes->data_ptr<double>();
-    in.num_interior_boxes = interior_boxes->size(0);
-  }
+  take_interior_boxes(in, interior_boxes);
   tv::ShadowBeams b;
   try {
     tv::setup_shadow_beams(in, max_half_angle, b);
@@ -177,8 +185,10 @@ ShadowPolygonTensors shadow_beam_polygons(
     const at::Tensor& own_face, const at::Tensor& beam_point, const at::Tensor& beam_light, const at::Tensor& frame,
     const at::Tensor& window, const at::Tensor& hull, const at::Tensor& hull_size, const at::Tensor& near,
     const at::Tensor& hit_offsets, const at::Tensor& hit_indices, bool subtract, const c10::optional<at::Tensor>& closed,
-    const c10::optional<at::Tensor>& neighbors, const c10::optional<at::Tensor>& far) {
+    const c10::optional<at::Tensor>& neighbors, const c10::optional<at::Tensor>& far,
+    const c10::optional<at::Tensor>& interior_boxes) {
   tv::ShadowInputs in = shadow_inputs(triangles, emitter, points, normals, own_face);
+  take_interior_boxes(in, interior_boxes);
   const tv::ShadowBeams beams =
       polygon_inputs(in, beam_point, beam_light, frame, window, hull, hull_size, near, closed, neighbors, far);
   const std::int64_t n = beams.count();
@@ -203,8 +213,9 @@ ShadowPolygonTensors shadow_beam_polygons_traced(
     const at::Tensor& normals, const at::Tensor& own_face, const at::Tensor& beam_point, const at::Tensor& beam_light,
     const at::Tensor& frame, const at::Tensor& window, const at::Tensor& hull, const at::Tensor& hull_size,
     const at::Tensor& near, const at::Tensor& far, bool subtract, const c10::optional<at::Tensor>& closed,
-    const c10::optional<at::Tensor>& neighbors) {
+    const c10::optional<at::Tensor>& neighbors, const c10::optional<at::Tensor>& interior_boxes) {
   tv::ShadowInputs in = shadow_inputs(triangles, emitter, points, normals, own_face);
+  take_interior_boxes(in, interior_boxes);
   const tv::ShadowBeams beams =
       polygon_inputs(in, beam_point, beam_light, frame, window, hull, hull_size, near, closed, neighbors, far);
   tv::ShadowPolygons out;
@@ -327,7 +338,7 @@ TORCH_LIBRARY_FRAGMENT(torchvec, m) {
   m.def(
       "shadow_beam_polygons(Tensor triangles, Tensor emitter, Tensor points, Tensor normals, Tensor own_face, "
       "Tensor beam_point, Tensor beam_light, Tensor frame, Tensor window, Tensor hull, Tensor hull_size, Tensor near, "
-      "Tensor hit_offsets, Tensor hit_indices, bool subtract=True, Tensor? closed=None, Tensor? neighbors=None, Tensor? far=None) -> (Tensor directions, Tensor offsets, Tensor beam, Tensor face, Tensor provenance, "
+      "Tensor hit_offsets, Tensor hit_indices, bool subtract=True, Tensor? closed=None, Tensor? neighbors=None, Tensor? far=None, Tensor? interior_boxes=None) -> (Tensor directions, Tensor offsets, Tensor beam, Tensor face, Tensor provenance, "
       "Tensor pieces, Tensor piece_beam)");
   m.def("interior_boxes(Tensor triangles, Tensor closed) -> Tensor");
   m.def(

@@ -22,6 +22,6 @@ ShadowPolygonTensors shadow_beam_polygons_traced(
     const at::Tensor& normals, const at::Tensor& own_face, const at::Tensor& beam_point, const at::Tensor& beam_light,
     const at::Tensor& frame, const at::Tensor& window, const at::Tensor& hull, const at::Tensor& hull_size,
     const at::Tensor& near, const at::Tensor& far, bool subtract, const c10::optional<at::Tensor>& closed,
-    const c10::optional<at::Tensor>& neighbors);
+    const c10::optional<at::Tensor>& neighbors, const c10::optional<at::Tensor>& interior_boxes);
 
 }  // namespace tvt
