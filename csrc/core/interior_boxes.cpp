@@ -285,9 +285,10 @@ void HiddenLights::build(const ShadowInputs& in, const std::vector<std::vector<s
 
 namespace {
 
-// Whether the segment p -> q passes through the box (slab test).
-bool segment_meets(const double* p, const double* q, const double* lo, const double* hi) {
-  double t0 = 0.0, t1 = 1.0;
+// Whether p + t (q - p), 0 <= t <= t_max, passes through the box's interior (slab test):
+// t_max 1 for the segment p -> q, infinity for the ray from p through q.
+bool line_meets(const double* p, const double* q, const double* lo, const double* hi, double t_max) {
+  double t0 = 0.0, t1 = t_max;
   for (int c = 0; c < 3; ++c) {
     const double d = q[c] - p[c];
     if (d == 0.0) {
@@ -302,21 +303,12 @@ bool segment_meets(const double* p, const double* q, const double* lo, const dou
   return true;
 }
 
-// Whether the ray from p through q (beyond p) passes through the box.
+bool segment_meets(const double* p, const double* q, const double* lo, const double* hi) {
+  return line_meets(p, q, lo, hi, 1.0);
+}
+
 bool ray_meets(const double* p, const double* q, const double* lo, const double* hi) {
-  double t0 = 0.0, t1 = std::numeric_limits<double>::infinity();
-  for (int c = 0; c < 3; ++c) {
-    const double d = q[c] - p[c];
-    if (d == 0.0) {
-      if (!(p[c] > lo[c] && p[c] < hi[c])) return false;
-      continue;
-    }
-    double ta = (lo[c] - p[c]) / d, tb = (hi[c] - p[c]) / d;
-    if (ta > tb) std::swap(ta, tb);
-    t0 = std::max(t0, ta), t1 = std::min(t1, tb);
-    if (!(t0 < t1)) return false;
-  }
-  return true;
+  return line_meets(p, q, lo, hi, std::numeric_limits<double>::infinity());
 }
 
 }  // namespace
