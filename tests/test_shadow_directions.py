@@ -16,68 +16,13 @@ from test_shadow_beams import PENETRATING, UP, quad
 from torchvec import SceneBVH
 from torchvec.mesh_adjacency import face_neighbors
 from torchvec.provenance import CROSSING, PENETRATION, TRIANGLE_VERTEX, WINDOW_CORNER, WINDOW_EDGE
+from torchvec.shadow_directions_reference import piece_directions, rebuild, window_directions
 
 F64 = torch.float64
 
 
-# --- The torch reference (differentiable by autograd) ---------------------------------
-
-def piece_directions(tri, pts, t) -> torch.Tensor:
-    """``[Q, 3, 3]`` direction from the beam's point to each piece vertex (differentiable)."""
-    pieces, beam = t["pieces"], t["piece_beam"]
-    p = pts[t["point"][beam]].unsqueeze(1)
-    face = pieces[:, 0:1].expand(-1, 3)
-    a, b = pieces[:, 1::2], pieces[:, 2::2]
-    da = tri[face, a] - p
-    db = tri[face, b] - p
-    axis = t["frame"][beam, 2].unsqueeze(1)
-    za, zb = (da * axis).sum(-1), (db * axis).sum(-1)
-    corner = a == b
-    # Safe where(): the unselected branch must stay finite or its zero gradient turns NaN.
-    num = torch.where(corner, torch.zeros_like(za), t["near"][beam].unsqueeze(1) - za)
-    den = torch.where(corner, torch.ones_like(za), zb - za)
-    return da + (num / den).unsqueeze(-1) * (db - da)
-
-
-def window_directions(t) -> torch.Tensor:
-    """``[B, K, 3]`` constant directions of the window corners (CCW from the point)."""
-    frame, win, hull = t["frame"], t["window"], t["hull"]
-    cx, cy, hx, hy = win.unbind(1)
-    x = cx[:, None] + hull[..., 0] * hx[:, None]
-    y = cy[:, None] + hull[..., 1] * hy[:, None]
-    return frame[:, None, 2] + x[..., None] * frame[:, None, 0] + y[..., None] * frame[:, None, 1]
-
-
-def rebuild(prov, vbeam, piece_dirs, win_dirs, tri, pts, t, keep=None, sines=None) -> torch.Tensor:
-    """Vertex directions ``[V, 3]`` from provenance (rows outside ``keep`` are left zero).
-
-    ``sines``, when a list, receives float64 ``[V]``: the sine of the angle between the two
-    planes of each crossing (1 for other rows), constant.
-    """
-    out = torch.zeros(prov.shape[0], 3, dtype=torch.float64)
-    if sines is not None:
-        sines.append(torch.ones(prov.shape[0], dtype=torch.float64))
-    kind = prov[:, 0]
-    sel = torch.ones_like(kind, dtype=torch.bool) if keep is None else keep
-    m = sel & (kind == TRIANGLE_VERTEX)
-    if m.any():
-        out = out.index_put((m.nonzero().squeeze(1),), piece_dirs[prov[m, 1], prov[m, 2]])
-    m = sel & (kind == WINDOW_CORNER)
-    if m.any():
-        out = out.index_put((m.nonzero().squeeze(1),), win_dirs[vbeam[m], prov[m, 1]])
-    m = sel & (kind == CROSSING)
-    if m.any():
-        rows, vb = prov[m], vbeam[m]
-        ma = sb._plane_normals(rows[:, 1], rows[:, 2], rows[:, 3], vb, piece_dirs, win_dirs, tri, pts, t)
-        mb = sb._plane_normals(rows[:, 4], rows[:, 5], rows[:, 6], vb, piece_dirs, win_dirs, tri, pts, t)
-        d = torch.linalg.cross(ma, mb, dim=-1)
-        sign = torch.where((d.detach() * t["frame"][vb, 2]).sum(-1) < 0, -1.0, 1.0).to(torch.float64)
-        out = out.index_put((m.nonzero().squeeze(1),), d * sign.unsqueeze(1))
-        if sines is not None:
-            with torch.no_grad():
-                norms = torch.linalg.vector_norm(ma, dim=-1) * torch.linalg.vector_norm(mb, dim=-1)
-                sines[0][m] = torch.linalg.vector_norm(d, dim=-1) / norms
-    return out
+# The torch reference (torchvec/shadow_directions_reference.py) lives in the package: the
+# C++ backward falls back to it for derivatives of the backward.
 
 
 # --------------------------------------------------------------------------------------
@@ -209,3 +154,49 @@ def test_malformed_rows_are_named():
     torch.library.opcheck(torch.ops.torchvec.shadow_beam_directions_backward.default,
                           (torch.zeros_like(piece_dirs), torch.ones_like(raw), piece_dirs, win_dirs, tris, pts,
                            *_tables_of(t, vbeam)))
+
+
+def test_second_derivatives_through_the_torch_fallback():
+    # The C++ backward is not differentiable; with create_graph the backward differentiates
+    # the torch reference instead. gradgradcheck of the same outputs as test_gradcheck_directions.
+    tris = torch.cat([quad(-1, 1, -1, 1, 2.0), torch.tensor(PENETRATING, dtype=F64).reshape(3, 3, 3)])
+    emitter = torch.tensor([0, 0, -1, -1, -1])
+    pts = torch.tensor([[0.1, 0.05, 0.0], [-0.2, 0.15, 0.0]], dtype=F64)
+    t, vbeam = _tables(tris, emitter, pts, subtract=False)
+    tables = _tables_of(t, vbeam)
+
+    def f(tri, p):
+        piece_dirs, _, raw, _ = sb._ShadowDirections.apply(tri, p, *tables)
+        return piece_dirs, raw
+
+    assert torch.autograd.gradgradcheck(f, (tris.clone().requires_grad_(), pts.clone().requires_grad_()), eps=1e-6,
+                                        atol=1e-6)
+
+
+def test_render_jvp_matches_its_vjp():
+    # torch.autograd.functional.jvp (the double-vjp trick: a derivative of the backward)
+    # of a shadowed render in a light's height, against the plain backward. Before the
+    # fallback the jvp came out zero (examples/soft_shadows.py's derivative image).
+    import torchvec
+
+    light_v = torch.tensor([[-0.4, -0.4, 1.5], [0.4, -0.4, 1.5], [0.4, 0.4, 1.5], [-0.4, 0.4, 1.5]], dtype=F64)
+    ground = torchvec.Mesh(torch.tensor([[-30.0, -30.0, 0.0], [30.0, -30.0, 0.0], [0.0, 30.0, 0.0]], dtype=F64),
+                           torch.tensor([[0, 1, 2]]), torchvec.Diffuse((0.8, 0.8, 0.8)), name="ground")
+    occluder = torchvec.Mesh(torch.tensor([[-0.25, -0.6, 0.8], [0.05, -0.6, 0.75], [0.05, 0.4, 0.85], [-0.25, 0.4, 0.8]],
+                                          dtype=F64), torch.tensor([[0, 1, 2], [0, 2, 3]]), torchvec.Diffuse((0.5, 0.5, 0.5)),
+                             name="occluder")
+    o = torch.tensor([0.05, 0.02, 0.5], dtype=F64)
+    cam = torchvec.Camera.look_at(o, o - torch.tensor([0.0, 0.0, 1.0], dtype=F64), torch.tensor([0.0, 1.0, 0.0], dtype=F64),
+                                  fov=100.0, width=6, height=6)
+    up = torch.tensor([0.0, 0.0, 1.0], dtype=F64)
+    w = torch.rand(6, 6, 3, generator=torch.Generator().manual_seed(1), dtype=F64)
+
+    def image_at(s):
+        light = torchvec.AreaLight(light_v + s * up, torch.tensor([[0, 2, 1], [0, 3, 2]]), radiance=(4.0, 4.0, 4.0))
+        return torchvec.render(torchvec.Scene([ground, occluder], [light], camera=cam), mode="direct")
+
+    s = torch.zeros((), dtype=F64, requires_grad=True)
+    vjp, = torch.autograd.grad((image_at(s) * w).sum(), s)
+    _, jvp = torch.autograd.functional.jvp(image_at, (torch.zeros((), dtype=F64),), (torch.ones((), dtype=F64),))
+    assert abs(float(vjp)) > 1e-3
+    assert torch.allclose((jvp * w).sum(), vjp, rtol=1e-9, atol=1e-12), (float((jvp * w).sum()), float(vjp))

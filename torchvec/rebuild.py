@@ -68,6 +68,8 @@ class _RebuildVerticesBackward(torch.autograd.Function):
         with torch.enable_grad():
             g, t, w = (x.detach().requires_grad_() for x in (grad_vertices, triangles, window))
             v = recompute_vertices(provenance, t, w, grid=ctx.grid)
+            if not v.requires_grad:  # no vertex depends on them (e.g. no rows): nothing flows
+                return None, None, None, None, None
             gt, gw = torch.autograd.grad(v, (t, w), g, create_graph=True, allow_unused=True, materialize_grads=True)
             s = v.new_zeros(())
             if gg_tri is not None:

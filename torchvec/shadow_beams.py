@@ -316,14 +316,22 @@ def _unit(d: torch.Tensor) -> torch.Tensor:
 class _ShadowDirections(torch.autograd.Function):
     """Piece-corner, window-corner and vertex directions of a beam table from provenance
     (``csrc/core/shadow_directions.h``), differentiable in the triangles and points: the
-    C++ pass the torch reference (tests/test_shadow_directions.py) spells out, with its
-    analytic backward. Window directions and the crossings' sines are constants."""
+    C++ pass that ``torchvec.shadow_directions_reference`` spells out in torch, with its
+    analytic backward. Window directions and the crossings' sines are constants.
+
+    The C++ backward is not differentiable. Where its derivative is wanted (grad mode on
+    inside backward: ``create_graph=True``, as in ``torch.autograd.functional.jvp``'s
+    double-vjp trick or second derivatives), the backward differentiates the torch
+    reference instead, to any order."""
+
+    _TABLE_KEYS = ("point", "frame", "window", "hull", "hull_size", "near", "pieces", "piece_beam")
 
     @staticmethod
     def forward(ctx, tri, pts, *tables):
         piece_dirs, win_dirs, raw, sines = torch.ops.torchvec.shadow_beam_directions(
             tri.detach().contiguous(), pts.detach().contiguous(), *tables)
-        ctx.save_for_backward(tri.detach().contiguous(), pts.detach().contiguous(), piece_dirs, win_dirs, *tables)
+        ctx.save_for_backward(tri, pts, piece_dirs, win_dirs, *tables)
+        ctx.finite = torch.isfinite(raw).all(1)  # rows the torch fallback rebuilds
         ctx.mark_non_differentiable(win_dirs, sines)
         return piece_dirs, win_dirs, raw, sines
 
@@ -333,8 +341,35 @@ class _ShadowDirections(torch.autograd.Function):
         grad_pieces = torch.zeros_like(piece_dirs) if grad_pieces is None else grad_pieces.contiguous()
         provenance = tables[-2]
         grad_raw = torch.zeros(provenance.shape[0], 3, dtype=torch.float64) if grad_raw is None else grad_raw.contiguous()
-        g_tri, g_pts = torch.ops.torchvec.shadow_beam_directions_backward(grad_pieces, grad_raw, piece_dirs, win_dirs, tri,
-                                                                          pts, *tables)
+        if torch.is_grad_enabled():
+            return _ShadowDirections._differentiable_backward(tri, pts, tables, grad_pieces, grad_raw, ctx.finite)
+        g_tri, g_pts = torch.ops.torchvec.shadow_beam_directions_backward(
+            grad_pieces, grad_raw, piece_dirs, win_dirs, tri.detach().contiguous(), pts.detach().contiguous(), *tables)
+        return (g_tri, g_pts) + (None,) * len(tables)
+
+    @staticmethod
+    def _differentiable_backward(tri, pts, tables, grad_pieces, grad_raw, finite):
+        from .shadow_directions_reference import piece_directions, rebuild, window_directions
+
+        t = dict(zip(_ShadowDirections._TABLE_KEYS, tables[:8]))
+        prov, vbeam = tables[8], tables[9]
+        inputs = [x for x in (tri, pts) if x.requires_grad]
+        if not inputs:
+            return (None, None) + (None,) * len(tables)
+        with torch.enable_grad():
+            pieces = piece_directions(tri, pts, t)
+            # Non-finite rows are left out (zero), as the caller masks them: their NaN
+            # must not reach the other rows' gradients.
+            dirs = rebuild(prov, vbeam, pieces, window_directions(t), tri, pts, t, keep=finite)
+            pairs = [(o, g) for o, g in ((pieces, grad_pieces), (dirs, grad_raw * finite.unsqueeze(1))) if o.requires_grad]
+            if not pairs:
+                return (None, None) + (None,) * len(tables)
+            grads = torch.autograd.grad([o for o, _ in pairs], inputs, [g for _, g in pairs], create_graph=True,
+                                        allow_unused=True)
+        grads = [torch.zeros_like(x) if g is None else g for x, g in zip(inputs, grads)]
+        it = iter(grads)
+        g_tri = next(it) if tri.requires_grad else None
+        g_pts = next(it) if pts.requires_grad else None
         return (g_tri, g_pts) + (None,) * len(tables)
 
 
