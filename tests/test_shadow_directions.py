@@ -116,6 +116,10 @@ def test_gradcheck_directions():
 
     assert torch.autograd.gradcheck(f, (tris.clone().requires_grad_(), pts.clone().requires_grad_()), eps=1e-6,
                                     atol=1e-7)
+    # Second derivatives: the C++ backward is not differentiable, so with create_graph the
+    # backward differentiates the torch reference instead.
+    assert torch.autograd.gradgradcheck(f, (tris.clone().requires_grad_(), pts.clone().requires_grad_()), eps=1e-6,
+                                        atol=1e-6)
 
 
 def test_directions_without_gradients_match_those_with():
@@ -154,23 +158,6 @@ def test_malformed_rows_are_named():
     torch.library.opcheck(torch.ops.torchvec.shadow_beam_directions_backward.default,
                           (torch.zeros_like(piece_dirs), torch.ones_like(raw), piece_dirs, win_dirs, tris, pts,
                            *_tables_of(t, vbeam)))
-
-
-def test_second_derivatives_through_the_torch_fallback():
-    # The C++ backward is not differentiable; with create_graph the backward differentiates
-    # the torch reference instead. gradgradcheck of the same outputs as test_gradcheck_directions.
-    tris = torch.cat([quad(-1, 1, -1, 1, 2.0), torch.tensor(PENETRATING, dtype=F64).reshape(3, 3, 3)])
-    emitter = torch.tensor([0, 0, -1, -1, -1])
-    pts = torch.tensor([[0.1, 0.05, 0.0], [-0.2, 0.15, 0.0]], dtype=F64)
-    t, vbeam = _tables(tris, emitter, pts, subtract=False)
-    tables = _tables_of(t, vbeam)
-
-    def f(tri, p):
-        piece_dirs, _, raw, _ = sb._ShadowDirections.apply(tri, p, *tables)
-        return piece_dirs, raw
-
-    assert torch.autograd.gradgradcheck(f, (tris.clone().requires_grad_(), pts.clone().requires_grad_()), eps=1e-6,
-                                        atol=1e-6)
 
 
 def test_render_jvp_matches_its_vjp():
