@@ -28,6 +28,10 @@ Aabb face_box(const double* v) {
   return b;
 }
 
+void enclose(Aabb& a, const Aabb& b) {
+  for (int c = 0; c < 3; ++c) a.lo[c] = std::min(a.lo[c], b.lo[c]), a.hi[c] = std::max(a.hi[c], b.hi[c]);
+}
+
 // Closed comparison: boxes that touch meet.
 bool meet(const Aabb& a, const Aabb& b) {
   for (int c = 0; c < 3; ++c)
@@ -55,8 +59,14 @@ double winding_term(const double* v, const double* x) {
 // The cells of one surface's bounding box and what is known of them.
 class CellGrid {
  public:
-  CellGrid(const double* triangles, const std::vector<std::int64_t>& faces, const Aabb& bounds)
-      : tri_(triangles), faces_(faces), bounds_(bounds) {
+  // `faces`: at least one face of the surface.
+  CellGrid(const double* triangles, const std::vector<std::int64_t>& faces) : tri_(triangles), faces_(faces) {
+    // Each face's box once: the bounds, the cells it occupies and every certificate read it.
+    face_boxes_.reserve(faces.size());
+    for (const std::int64_t f : faces) face_boxes_.push_back(face_box(triangles + 9 * f));
+    bounds_ = face_boxes_[0];
+    for (const Aabb& b : face_boxes_) enclose(bounds_, b);
+    const Aabb& bounds = bounds_;
     double ext = 0.0;
     for (int c = 0; c < 3; ++c) ext = std::max(ext, bounds.hi[c] - bounds.lo[c]);
     h_ = ext / kCellsPerSide;
@@ -65,6 +75,7 @@ class CellGrid {
     inside_.assign(std::size_t(n_[0]) * n_[1] * n_[2], 0);
   }
   bool usable() const { return h_ > 0.0 && std::isfinite(h_); }
+  const Aabb& bounds() const { return bounds_; }
 
   // Inside cells: free of every face's box, nonzero winding along a ray in x.
   void classify() {
@@ -72,7 +83,7 @@ class CellGrid {
     // Faces by the (y, z) columns their boxes span, for the rays.
     std::vector<std::vector<std::int32_t>> columns(std::size_t(n_[1]) * n_[2]);
     for (std::size_t i = 0; i < faces_.size(); ++i) {
-      const Aabb b = face_box(tri_ + 9 * faces_[i]);
+      const Aabb& b = face_boxes_[i];
       int lo[3], hi[3];
       // Widened by a hair: a face touching a cell's side occupies it (the certificate's
       // comparison is closed).
@@ -154,9 +165,9 @@ class CellGrid {
     }
     double w = 0.0;
     const double centre[3] = {0.5 * (b.lo[0] + b.hi[0]), 0.5 * (b.lo[1] + b.hi[1]), 0.5 * (b.lo[2] + b.hi[2])};
-    for (const std::int64_t f : faces_) {
-      if (meet(face_box(tri_ + 9 * f), b)) return false;
-      w += winding_term(tri_ + 9 * f, centre);
+    for (std::size_t i = 0; i < faces_.size(); ++i) {
+      if (meet(face_boxes_[i], b)) return false;
+      w += winding_term(tri_ + 9 * faces_[i], centre);
     }
     if (!(std::fabs(w) > 0.5)) return false;
     const double shrink = kShrink * h_;
@@ -222,6 +233,7 @@ class CellGrid {
 
   const double* tri_;
   const std::vector<std::int64_t>& faces_;
+  std::vector<Aabb> face_boxes_;  // [i]: of faces_[i]
   Aabb bounds_;
   double h_ = 0.0;
   int n_[3] = {1, 1, 1};
@@ -237,13 +249,9 @@ void find_interior_boxes(const double* triangles, const std::int64_t* closed, st
     if (closed[f] != 0) surfaces[std::llabs(closed[f])].push_back(f);
   for (const auto& [id, faces] : surfaces) {
     if (std::int64_t(faces.size()) < kMinFacesForBoxes) continue;
-    Aabb bounds = face_box(triangles + 9 * faces[0]);
-    for (const std::int64_t f : faces) {
-      const Aabb b = face_box(triangles + 9 * f);
-      for (int c = 0; c < 3; ++c) bounds.lo[c] = std::min(bounds.lo[c], b.lo[c]), bounds.hi[c] = std::max(bounds.hi[c], b.hi[c]);
-    }
-    CellGrid grid(triangles, faces, bounds);
+    CellGrid grid(triangles, faces);
     if (!grid.usable()) continue;
+    const Aabb& bounds = grid.bounds();
     grid.classify();
     for (const auto& g : grid.boxes()) {
       Aabb b;
@@ -272,8 +280,7 @@ void HiddenLights::build(const ShadowInputs& in, const std::vector<std::vector<s
     for (const std::int64_t f : by_light[l]) {
       const double* v = in.triangles + 9 * f;
       corners_[l].insert(corners_[l].end(), v, v + 9);
-      const Aabb b = face_box(v);
-      for (int c = 0; c < 3; ++c) light.lo[c] = std::min(light.lo[c], b.lo[c]), light.hi[c] = std::max(light.hi[c], b.hi[c]);
+      enclose(light, face_box(v));
     }
     for (std::int64_t i = 0; i < num_boxes; ++i) {
       const double* r = boxes + kInteriorBoxWidth * i;

@@ -19,16 +19,21 @@ namespace tvt {
 
 namespace {
 
+// float64 [F, 3, 3] on the CPU, contiguous; returns F.
+std::int64_t check_triangles(const at::Tensor& triangles) {
+  check_cpu_contiguous(triangles, at::kDouble, "triangles");
+  TORCH_CHECK_VALUE(triangles.dim() == 3 && triangles.size(1) == 3 && triangles.size(2) == 3,
+                    "triangles must have shape [F, 3, 3], got ", triangles.sizes());
+  return triangles.size(0);
+}
+
 tv::ShadowInputs shadow_inputs(const at::Tensor& triangles, const at::Tensor& emitter, const at::Tensor& points,
                                const at::Tensor& normals, const at::Tensor& own_face) {
-  check_cpu_contiguous(triangles, at::kDouble, "triangles");
+  const std::int64_t f = check_triangles(triangles);
   check_cpu_contiguous(emitter, at::kLong, "emitter");
   check_cpu_contiguous(points, at::kDouble, "points");
   check_cpu_contiguous(normals, at::kDouble, "normals");
   check_cpu_contiguous(own_face, at::kLong, "own_face");
-  TORCH_CHECK_VALUE(triangles.dim() == 3 && triangles.size(1) == 3 && triangles.size(2) == 3,
-                    "triangles must have shape [F, 3, 3], got ", triangles.sizes());
-  const std::int64_t f = triangles.size(0);
   TORCH_CHECK_VALUE(emitter.dim() == 1 && emitter.size(0) == f, "emitter must have shape [", f, "]");
   TORCH_CHECK_VALUE(points.dim() == 2 && points.size(1) == 3, "points must have shape [S, 3], got ", points.sizes());
   const std::int64_t s = points.size(0);
@@ -86,11 +91,8 @@ shadow_beam_setup(
 }
 
 at::Tensor interior_boxes(const at::Tensor& triangles, const at::Tensor& closed) {
-  check_cpu_contiguous(triangles, at::kDouble, "triangles");
+  const std::int64_t f = check_triangles(triangles);
   check_cpu_contiguous(closed, at::kLong, "closed");
-  TORCH_CHECK_VALUE(triangles.dim() == 3 && triangles.size(1) == 3 && triangles.size(2) == 3,
-                    "triangles must have shape [F, 3, 3], got ", triangles.sizes());
-  const std::int64_t f = triangles.size(0);
   TORCH_CHECK_VALUE(closed.dim() == 1 && closed.size(0) == f, "closed must have shape [", f, "]");
   std::vector<double> rows;
   tv::find_interior_boxes(triangles.data_ptr<double>(), closed.data_ptr<std::int64_t>(), f, rows);
