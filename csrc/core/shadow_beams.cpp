@@ -396,6 +396,7 @@ struct LightPlanes {
   std::vector<signed char> mesh_side; // [M + 1][L]: +1 / -1 when mesh m lies wholly on that side, else 0
   std::int64_t lights = 0;
   std::vector<std::int64_t> meshes_on;  // [L][2]: how many meshes lie wholly on side -1 / +1
+  std::vector<double> mesh_box;       // [M + 1][6]: lo, hi of each closed mesh's corners
   int side_of(std::int64_t mesh, std::int64_t light) const { return mesh_side[std::size_t(mesh * lights + light)]; }
   std::int64_t count_on(std::int64_t light, int side) const { return meshes_on[std::size_t(2 * light + (side > 0))]; }
 };
@@ -436,10 +437,20 @@ LightPlanes light_planes(const ShadowInputs& in, const std::vector<std::vector<s
   // lo/hi signed distance of each mesh's vertices to each planar light's plane.
   const std::size_t cells = std::size_t((meshes + 1) * lp.lights);
   std::vector<double> lo(cells, std::numeric_limits<double>::infinity()), hi(cells, -std::numeric_limits<double>::infinity());
+  lp.mesh_box.assign(std::size_t(6 * (meshes + 1)), 0.0);
+  for (std::int64_t m = 0; m <= meshes; ++m)
+    for (int c = 0; c < 3; ++c)
+      lp.mesh_box[6 * m + c] = std::numeric_limits<double>::infinity(),
+      lp.mesh_box[6 * m + 3 + c] = -std::numeric_limits<double>::infinity();
   if (meshes > 0) {
     for (std::int64_t f = 0; f < in.num_faces; ++f) {
       const std::int64_t m = std::llabs(in.closed[f]);
       if (m == 0) continue;
+      for (int j = 0; j < 9; ++j) {
+        double& lo_c = lp.mesh_box[6 * m + j % 3];
+        double& hi_c = lp.mesh_box[6 * m + 3 + j % 3];
+        lo_c = std::min(lo_c, in.triangles[9 * f + j]), hi_c = std::max(hi_c, in.triangles[9 * f + j]);
+      }
       for (std::int64_t l = 0; l < lp.lights; ++l) {
         if (!lp.planar[l]) continue;
         const std::size_t c = std::size_t(m * lp.lights + l);
@@ -460,6 +471,30 @@ LightPlanes light_planes(const ShadowInputs& in, const std::vector<std::vector<s
     for (std::int64_t l = 0; l < lp.lights; ++l)
       if (const int side = lp.side_of(m, l)) ++lp.meshes_on[std::size_t(2 * l + (side > 0))];
   return lp;
+}
+
+// Relative margin of frustum_misses_box: far above the scene BVH's own (2^-32 of the
+// scene's reach), so that no face inside the box can be among the beam's candidates.
+constexpr double kMeshBoxMargin = 1e-9;
+
+// Whether the box [lo, hi] lies wholly outside one side plane of the pyramid from p through
+// the window corners (k of them, counter-clockwise seen from p), by a margin.
+bool frustum_misses_box(const double* p, const double* corners, int k, const double* lo, const double* hi) {
+  double rel[2][3];
+  for (int c = 0; c < 3; ++c) rel[0][c] = lo[c] - p[c], rel[1][c] = hi[c] - p[c];
+  const double reach = std::sqrt(std::max(dot3(rel[0], rel[0]), dot3(rel[1], rel[1])));
+  for (int i = 0; i < k; ++i) {
+    const double* w0 = corners + 3 * i;
+    const double* w1 = corners + 3 * ((i + 1) % k);
+    double e[3], r[3], m[3];
+    sub3(w1, w0, e);
+    sub3(w0, p, r);
+    cross3(e, r, m);  // inward normal (scene_bvh.h's convention)
+    double best = 0.0;
+    for (int c = 0; c < 3; ++c) best += std::max(m[c] * rel[0][c], m[c] * rel[1][c]);
+    if (best < -kMeshBoxMargin * norm3(m) * reach) return true;
+  }
+  return false;
 }
 
 // Whether some of the beam's 4 corner directions (window_dirs) leaves the point's own face
@@ -638,11 +673,16 @@ struct BeamScratch {
 constexpr double kAxisLeafMargin = 1e-7;
 
 
-// What one beam hands to the concatenation (piece ids local to the beam).
+// What a block of consecutive beams hands to the concatenation: their outputs appended
+// in beam order, piece ids local to the block (the concatenation adds the pieces before
+// it). One table per block, not per beam: the lit beams of a 512^2 cow render took 6%
+// longer with a table each (allocations and copies).
 struct BeamResult {
   std::vector<double> directions;
   std::vector<std::int64_t> counts, face, prov, pieces;
-  std::string error;  // traced mode: the scene BVH refused the beam's frustum
+  std::vector<std::int64_t> poly_beam, piece_beam;  // beam of each polygon / piece
+  std::string error;  // traced mode: the scene BVH refused the frustum of beam error_beam
+  std::int64_t error_beam = -1;
 };
 
 // What a beam's main query asks of each node (settled_nodes.h): leave out a far layer
@@ -781,8 +821,10 @@ bool run_beam_once(const ShadowInputs& in, const ShadowBeams& beams, std::int64_
     const double bx[4] = {-1.0, 1.0, 1.0, -1.0}, by[4] = {-1.0, -1.0, 1.0, 1.0};
     for (int w = 0; w < 4; ++w) window_corner(bx[w], by[w], box + 3 * w);
     frustum.windows = box, frustum.k = 4;
-    res.error = tracer.bvh->query_one(frustum, behind, out, ts.bvh, filter);
-    return res.error.empty();
+    std::string error = tracer.bvh->query_one(frustum, behind, out, ts.bvh, filter);
+    if (error.empty()) return true;
+    if (res.error.empty()) res.error = std::move(error), res.error_beam = bi;
+    return false;
   };
   if (in.closed && planes.planar[std::size_t(l)]) {
     const double h = dot3(&planes.plane[4 * l], p) - planes.plane[4 * l + 3];
@@ -800,8 +842,16 @@ bool run_beam_once(const ShadowInputs& in, const ShadowBeams& beams, std::int64_
     // A point on a closed mesh whose own face sees below the window keeps that mesh's far
     // layer (closed_windings); when no other mesh could lose one, there is nothing to count.
     const std::int64_t own_mesh = own >= 0 ? std::llabs(in.closed[own]) : 0;
-    const bool nothing_to_drop = tracer.bvh && own_mesh != 0 && planes.side_of(own_mesh, l) == point_side &&
-                                 planes.count_on(l, point_side) == 1 && below_own_face(in, own, window_dirs);
+    bool nothing_to_drop = tracer.bvh && own_mesh != 0 && planes.side_of(own_mesh, l) == point_side &&
+                           planes.count_on(l, point_side) == 1 && below_own_face(in, own, window_dirs);
+    if (tracer.bvh && !nothing_to_drop) {
+      // Nor when the beam misses every mesh that could lose its far layer (a point on the
+      // ground whose light passes beside the occluder): the query meets none of their faces.
+      nothing_to_drop = true;
+      for (std::int64_t m = 1; m < std::int64_t(planes.mesh_box.size() / 6) && nothing_to_drop; ++m)
+        if (planes.side_of(m, l) == point_side)
+          nothing_to_drop = frustum_misses_box(p, corners, k, &planes.mesh_box[6 * m], &planes.mesh_box[6 * m + 3]);
+    }
     if (point_side != 0 && t_light > 0.0 && t_light <= beams.far[bi] && !nothing_to_drop) {
       counted = true;
       rule = DropRule{&planes, l, point_side, &windings};
@@ -1011,7 +1061,9 @@ bool run_beam_once(const ShadowInputs& in, const ShadowBeams& beams, std::int64_
       // same without it. (Under the spot cow: 28% of a partly lit beam's cuts, 90% of a
       // wholly shadowed one's.)
       ts.shade_boxes.clear();
-      if (tracer.hidden) tracer.hidden->near_boxes(p, l, ts.shade_boxes);
+      // Only where there is something to cut: most beams have none (a lit light).
+      const bool any_cut = std::any_of(cuts.begin(), cuts.end(), [](unsigned char c) { return c != 0; });
+      if (tracer.hidden && any_cut) tracer.hidden->near_boxes(p, l, ts.shade_boxes);
       for (const std::int64_t i : order) {
         if (engine.empty()) break;
         const double* face = in.triangles + 9 * pieces[i].face;
@@ -1050,6 +1102,7 @@ bool run_beam_once(const ShadowInputs& in, const ShadowBeams& beams, std::int64_
       const Piece& pc = pieces[i];
       const std::int64_t row[7] = {pc.face, pc.a[0], pc.b[0], pc.a[1], pc.b[1], pc.a[2], pc.b[2]};
       res.pieces.insert(res.pieces.end(), row, row + 7);
+      res.piece_beam.push_back(bi);
     }
     return out_id[i];
   };
@@ -1109,6 +1162,7 @@ bool run_beam_once(const ShadowInputs& in, const ShadowBeams& beams, std::int64_
     }
     res.counts.push_back(std::int64_t(poly.ring.size()));
     res.face.push_back(pieces[poly.owner].face);
+    res.poly_beam.push_back(bi);
   }
   return true;
 }
@@ -1172,7 +1226,9 @@ void run_beams(const ShadowInputs& in, const ShadowBeams& beams, const std::int6
   hidden.build(in, by_light, in.interior_boxes, in.num_interior_boxes);
   Tracer traced = tracer;
   if (!hidden.empty()) traced.hidden = &hidden;
-  std::vector<BeamResult> per(static_cast<std::size_t>(nb));
+  constexpr std::int64_t kBlock = 8;  // beams per result table (and per work item)
+  const std::int64_t num_blocks = (nb + kBlock - 1) / kBlock;
+  std::vector<BeamResult> per(static_cast<std::size_t>(num_blocks));
 #ifdef TORCHVEC_WITH_OPENMP
 #pragma omp parallel if (nb >= kMinParallelBeams)
 #endif
@@ -1180,16 +1236,19 @@ void run_beams(const ShadowInputs& in, const ShadowBeams& beams, const std::int6
     Vectorizer engine;  // one engine (and its scratch) per thread
     BeamScratch ts;
 #ifdef TORCHVEC_WITH_OPENMP
-#pragma omp for schedule(dynamic, 8)
+#pragma omp for schedule(dynamic, 1)
 #endif
-    for (std::int64_t b = 0; b < nb; ++b) {
-      const std::int64_t* hits = hit_indices ? hit_indices + hit_offsets[b] : nullptr;
-      const std::int64_t num_hits = hit_indices ? hit_offsets[b + 1] - hit_offsets[b] : 0;
-      run_beam(in, beams, b, hits, num_hits, subtract, planes, traced, ts, engine, per[b]);
+    for (std::int64_t k = 0; k < num_blocks; ++k) {
+      const std::int64_t end = std::min(nb, (k + 1) * kBlock);
+      for (std::int64_t b = k * kBlock; b < end; ++b) {
+        const std::int64_t* hits = hit_indices ? hit_indices + hit_offsets[b] : nullptr;
+        const std::int64_t num_hits = hit_indices ? hit_offsets[b + 1] - hit_offsets[b] : 0;
+        run_beam(in, beams, b, hits, num_hits, subtract, planes, traced, ts, engine, per[std::size_t(k)]);
+      }
     }
   }
-  for (std::int64_t b = 0; b < nb; ++b)
-    if (!per[b].error.empty()) throw std::invalid_argument("beam " + std::to_string(b) + ": " + per[b].error);
+  for (const BeamResult& r : per)
+    if (!r.error.empty()) throw std::invalid_argument("beam " + std::to_string(r.error_beam) + ": " + r.error);
   out = ShadowPolygons{};
   // Sized exactly up front: the torch glue adopts these vectors as tensors, capacity and all.
   std::size_t dirs = 0, prov = 0, pieces = 0, polys = 0;
@@ -1198,8 +1257,7 @@ void run_beams(const ShadowInputs& in, const ShadowBeams& beams, const std::int6
   out.directions.reserve(dirs), out.prov.reserve(prov), out.pieces.reserve(pieces);
   out.piece_beam.reserve(pieces / 7), out.offsets.reserve(polys + 1), out.beam.reserve(polys), out.face.reserve(polys);
   out.offsets.assign(1, 0);
-  for (std::int64_t b = 0; b < nb; ++b) {
-    BeamResult& r = per[b];
+  for (BeamResult& r : per) {
     const std::int64_t base = std::int64_t(out.pieces.size() / 7);
     for (std::size_t k = 0; k < r.prov.size(); k += 7) {
       std::int64_t* row = &r.prov[k];
@@ -1214,12 +1272,10 @@ void run_beams(const ShadowInputs& in, const ShadowBeams& beams, const std::int6
     append(out.directions, r.directions);
     append(out.prov, r.prov);
     append(out.pieces, r.pieces);
-    out.piece_beam.insert(out.piece_beam.end(), r.pieces.size() / 7, b);
-    for (std::size_t k = 0; k < r.counts.size(); ++k) {
-      out.offsets.push_back(out.offsets.back() + r.counts[k]);
-      out.beam.push_back(b);
-      out.face.push_back(r.face[k]);
-    }
+    append(out.piece_beam, r.piece_beam);
+    append(out.beam, r.poly_beam);
+    append(out.face, r.face);
+    for (const std::int64_t c : r.counts) out.offsets.push_back(out.offsets.back() + c);
   }
 }
 
