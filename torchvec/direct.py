@@ -46,6 +46,7 @@ from dataclasses import dataclass
 
 import torch
 
+from . import progress
 from .closed_meshes import closed_surface_ids, interior_boxes
 from .mesh_adjacency import face_neighbors, weld_corners
 from .pixel_beams import pixel_polygons
@@ -309,8 +310,17 @@ _GROUPS_PER_BATCH = 1 << 16
 def _shade_groups_in_batches(table, points, normals, own_face, member_group, member_face, origin, member_normals):
     """:func:`shade_members` over batches of consecutive groups (with their members)."""
     num_groups = points.shape[0]
+    # Progress in shading points: the shadow beams advance it chunk by chunk, and each
+    # batch settles its count (a batch may trace fewer points than it has).
+    report = progress.current()
+    if report is not None:
+        report.add_total(num_groups)
+        start = report.done
     if num_groups <= _GROUPS_PER_BATCH:
-        return shade_members(table, points, normals, own_face, member_group, member_face, origin, member_normals)
+        out = shade_members(table, points, normals, own_face, member_group, member_face, origin, member_normals)
+        if report is not None:
+            report.advance(start + num_groups - report.done)
+        return out
     out = torch.zeros(member_face.shape[0], 3, dtype=torch.float64)
     for g0 in range(0, num_groups, _GROUPS_PER_BATCH):
         g1 = min(num_groups, g0 + _GROUPS_PER_BATCH)
@@ -318,6 +328,8 @@ def _shade_groups_in_batches(table, points, normals, own_face, member_group, mem
         part = shade_members(table, points[g0:g1], normals[g0:g1], own_face[g0:g1], member_group[members] - g0,
                              member_face[members], origin, member_normals[members])
         out = out.index_add(0, members, part)
+        if report is not None:
+            report.advance(start + g1 - report.done)
     return out
 
 
@@ -399,7 +411,9 @@ def render_direct(scene, *, tile: int = 16, split_penetrating: bool = True, refi
     proj = project_scene(scene)
     ndc, source = proj.triangles, proj.global_face
     if ndc.shape[0]:
+        progress.begin("visibility", 1)
         polys = pixel_polygons(ndc.detach(), width, height, tile=tile, split_penetrating=split_penetrating)
+        progress.advance(1)
         window = torch.tensor(_IMAGE_WINDOW, dtype=torch.float64)
         verts = _rebuild_vertices(polys, ndc, window, min(2.0 / width, 2.0 / height))
         pixel_area = (2.0 / width) * (2.0 / height)
@@ -427,6 +441,7 @@ def render_direct(scene, *, tile: int = 16, split_penetrating: bool = True, refi
             e_area, e_moment = area[rows], moment[rows]
             sign = torch.where(facing, 1.0, -1.0).to(torch.float64)
             oriented = normal * sign.unsqueeze(1)  # toward the viewer (only two-sided faces flip)
+            progress.begin("shading")
             radiance = _shade_pieces(table, verts, polys.offsets, rows, e_pixel, e_area, e_moment, e_face, oriented,
                                      camera, origin)
             contribution = weight[shaded].unsqueeze(1) * radiance
@@ -439,6 +454,7 @@ def render_direct(scene, *, tile: int = 16, split_penetrating: bool = True, refi
                 tier = torch.zeros(num_pixels, dtype=torch.int64)
                 tier[ranked] = 1
                 tier[ranked[: int(ranked.shape[0] * refine.fine_fraction + 1e-9)]] = 2
+                progress.begin("refining")
                 for level, k in ((1, refine.cells), (2, refine.fine_cells)):
                     again = (tier[e_pixel] == level).nonzero().squeeze(1)
                     if again.numel() == 0:

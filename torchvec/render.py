@@ -27,6 +27,7 @@ from dataclasses import dataclass
 
 import torch
 
+from . import progress as _progress
 from .integrals import polygon_areas
 from .pixel_beams import pixel_polygons
 from .projection import ProjectedTriangles, project_scene
@@ -198,7 +199,7 @@ def _dominant(pixel, gface, area, num_pixels: int, num_faces: int):
 
 
 def render(scene, mode: str = "albedo", *, tile: int = 16, aovs: bool = False, split_penetrating: bool = True,
-           refine=0.1):
+           refine=0.1, progress=False):
     """Render the exact, anti-aliased primary-visibility image of ``scene``.
 
     Args:
@@ -223,6 +224,10 @@ def render(scene, mode: str = "albedo", *, tile: int = 16, aovs: bool = False, s
             too (``torchvec.HIGH_QUALITY`` for reference images); 0 gives one shading point
             per group of pieces everywhere. The default 0.1 cut the error of the benchmark
             cow scene 10x for ~25-40% more time (tables in :class:`torchvec.Refinement`).
+        progress: ``True`` shows a progress bar per stage on stderr (a 512x512 direct
+            render takes ~20 s on two cores); a callable ``progress(stage, done, total)``
+            receives the same counts (``torchvec.progress`` names the stages); ``False``
+            reports nothing.
 
     Returns:
         ``[H, W, 3]`` image (float32, or float64 if any scene input is float64), or a
@@ -235,6 +240,7 @@ def render(scene, mode: str = "albedo", *, tile: int = 16, aovs: bool = False, s
         TypeError: ``scene`` is not a Scene.
         ValueError: unknown ``mode``, bad ``tile`` or ``refine``, or any invalid scene input (named);
             ``aovs=True`` with ``mode="direct"``.
+        TypeError: ``progress`` is neither a bool nor a callable.
         NotImplementedError: ``mode="direct"`` with a ``PointLight`` or a perfect-mirror
             ``Conductor`` (named).
 
@@ -257,7 +263,15 @@ def render(scene, mode: str = "albedo", *, tile: int = 16, aovs: bool = False, s
         if isinstance(refine, bool) or not isinstance(refine, (int, float)) or not 0.0 <= float(refine) <= 1.0:
             raise ValueError(f"refine must be a number in [0, 1] or a torchvec.Refinement, got {refine!r}")
         refine = Refinement(fraction=float(refine))
+    if not (isinstance(progress, bool) or progress is None or callable(progress)):
+        raise TypeError(f"progress must be a bool or a callable (stage, done, total), got {type(progress).__name__}")
     scene.validate()
+    with _progress.reporting(progress):
+        return _render_validated(scene, mode, tile, aovs, split_penetrating, refine)
+
+
+def _render_validated(scene, mode, tile, aovs, split_penetrating, refine):
+    """:func:`render` after its checks."""
     out_dtype = scene.float_dtype()
     if mode == "direct":
         if aovs:
@@ -283,7 +297,9 @@ def render(scene, mode: str = "albedo", *, tile: int = 16, aovs: bool = False, s
         all_area = torch.zeros(0, dtype=torch.float64)
     else:
         # Topology from the engine on detached input; geometry rebuilt differentiably.
+        _progress.begin("visibility", 1)
         polys = pixel_polygons(tris.detach(), width, height, tile=tile, split_penetrating=split_penetrating)
+        _progress.advance(1)
         window = torch.tensor(_IMAGE_WINDOW, dtype=torch.float64)
         verts = _rebuild_vertices(polys, tris, window, min(2.0 / width, 2.0 / height))
         # Paper Eq. 7: Area(p_k), normalised by the pixel area (box filter = mean).

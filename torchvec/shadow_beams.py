@@ -81,6 +81,7 @@ from dataclasses import dataclass
 import torch
 
 from . import _C  # noqa: F401  (registers torch.ops.torchvec)
+from . import progress
 from .provenance import CROSSING, PENETRATION, TRIANGLE_EDGE, TRIANGLE_VERTEX, WINDOW_CORNER, WINDOW_EDGE
 from .scene_bvh import SceneBVH
 from .validation import as_float_tensor
@@ -243,6 +244,7 @@ def _run_engine(tri_d, emitter, pts_d, nrm_d, own_face, bvh, subtract=True, clos
         point, light, frame, window, hull, hull_size, near, far, corners = torch.ops.torchvec.shadow_beam_setup(
             tri_d, emitter, p, n, o, MAX_LIGHT_HALF_ANGLE, interior_boxes)
         if point.shape[0] == 0:
+            progress.advance(p.shape[0])
             continue
         if _BEAMS_QUERY_THE_TREE:
             dirs, offsets, pbeam, face, prov, pieces, piece_beam = bvh._tree.shadow_beam_polygons(
@@ -273,6 +275,7 @@ def _run_engine(tri_d, emitter, pts_d, nrm_d, own_face, bvh, subtract=True, clos
         num_beams += point.shape[0]
         num_pieces += pieces.shape[0]
         num_verts += dirs.shape[0]
+        progress.advance(p.shape[0])  # a render's progress (torchvec.progress), if one is reported
     if num_beams == 0:
         return None
     cat = {k: torch.cat(v) for k, v in out.items()}
