@@ -15,7 +15,7 @@ from test_occluder_outline import _scene
 from test_shadow_beams import PENETRATING, UP, quad
 from torchvec import SceneBVH
 from torchvec.mesh_adjacency import face_neighbors
-from torchvec.provenance import CROSSING, PENETRATION, TRIANGLE_VERTEX, WINDOW_CORNER, WINDOW_EDGE
+from torchvec.provenance import CROSSING, PENETRATION, TRIANGLE_EDGE, TRIANGLE_VERTEX, WINDOW_CORNER, WINDOW_EDGE
 from torchvec.shadow_directions_reference import piece_directions, rebuild, window_directions
 
 F64 = torch.float64
@@ -158,6 +158,81 @@ def test_malformed_rows_are_named():
     torch.library.opcheck(torch.ops.torchvec.shadow_beam_directions_backward.default,
                           (torch.zeros_like(piece_dirs), torch.ones_like(raw), piece_dirs, win_dirs, tris, pts,
                            *_tables_of(t, vbeam)))
+
+
+def _shared_corner_oracle(tris, pieces, prov):
+    """torch spelling of torchvec::shadow_shared_corner_crossings (the renderer's before C++)."""
+    out = torch.zeros(prov.shape[0], dtype=torch.bool)
+    rows = ((prov[:, 0] == CROSSING) & (prov[:, 1] == TRIANGLE_EDGE) & (prov[:, 4] == TRIANGLE_EDGE)).nonzero().squeeze(1)
+    if rows.numel() == 0:
+        return out
+
+    def ends(q, e):  # [R, 2, 3]: the edge's end corners, NaN for near-plane crossings (they match nothing)
+        pc = pieces[q]
+        at = []
+        for j in (e, (e + 1) % 3):
+            a = pc.gather(1, (1 + 2 * j).unsqueeze(1)).squeeze(1)
+            b = pc.gather(1, (2 + 2 * j).unsqueeze(1)).squeeze(1)
+            at.append(torch.where((a == b).unsqueeze(1), tris[pc[:, 0], a], math.nan))
+        return torch.stack(at, 1)
+
+    ea, eb = ends(prov[rows, 2], prov[rows, 3]), ends(prov[rows, 5], prov[rows, 6])
+    out[rows] = (ea[:, :, None, :] == eb[:, None, :, :]).all(-1).flatten(1).any(1)
+    return out
+
+
+def test_shared_corner_crossings_by_hand():
+    # Faces 0 and 1 share the corner (1, 0, 0) (as coordinates: separate rows); face 2 shares none.
+    tris = torch.tensor([[[0, 0, 0], [1, 0, 0], [0, 1, 0]], [[1, 0, 0], [2, 0, 0], [1, 1, 0]],
+                         [[5, 5, 0], [6, 5, 0], [5, 6, 0]]], dtype=F64).reshape(3, 3, 3)
+    whole = [[f, 0, 0, 1, 1, 2, 2] for f in range(3)]
+    near_cut = [[1, 0, 1, 1, 1, 2, 2]]  # face 1 with corner 0 replaced by a near-plane crossing
+    pieces = torch.tensor(whole + near_cut)
+    E, W = TRIANGLE_EDGE, WINDOW_EDGE
+    prov = torch.tensor([
+        [CROSSING, E, 0, 0, E, 1, 0],   # edge 0-1 of face 0 and 0-1 of face 1: share (1, 0, 0)
+        [CROSSING, E, 0, 1, E, 1, 2],   # edge 1-2 of face 0 and 2-0 of face 1: share (1, 0, 0)
+        [CROSSING, E, 0, 2, E, 1, 1],   # edge 2-0 of face 0 and 1-2 of face 1: no
+        [CROSSING, E, 0, 0, E, 2, 0],   # face 2 shares nothing
+        [CROSSING, E, 0, 0, E, 3, 0],   # the near-plane crossing is no corner
+        [CROSSING, E, 0, 0, W, 1, -1],  # a window edge
+        [TRIANGLE_VERTEX, 0, 1, -1, -1, -1, -1],
+    ])
+    got = torch.ops.torchvec.shadow_shared_corner_crossings(tris, pieces, prov)
+    assert got.tolist() == [True, True, False, False, False, False, False]
+    assert torch.equal(got, _shared_corner_oracle(tris, pieces, prov))
+    bad = prov.clone()
+    bad[2, 5] = 4
+    with pytest.raises(ValueError, match="provenance row 2: bad triangle edge"):
+        torch.ops.torchvec.shadow_shared_corner_crossings(tris, pieces, bad)
+    bad_pieces = pieces.clone()
+    bad_pieces[3, 0] = 3
+    with pytest.raises(ValueError, match="pieces row 3"):
+        torch.ops.torchvec.shadow_shared_corner_crossings(tris, bad_pieces, prov)
+    torch.library.opcheck(torch.ops.torchvec.shadow_shared_corner_crossings.default, (tris, pieces, prov))
+
+
+def test_shared_corner_crossings_match_torch_along_subdivided_silhouettes():
+    # Silhouettes made of the halves of split mesh edges: collinear edges that share a
+    # corner, the case the flag exists for (rounding rarely makes them cross: the rows
+    # of the test above stand for those), among thousands of edge-edge crossings.
+    import trimesh
+
+    from torchvec.closed_meshes import closed_surface_ids
+
+    sphere = trimesh.creation.icosphere(subdivisions=2, radius=0.4).subdivide()
+    occ = torch.tensor(sphere.vertices[sphere.faces] + [0.1, 0.0, 0.7], dtype=F64)
+    tris = torch.cat([quad(-0.6, 0.6, -0.6, 0.6, 1.5), occ])
+    emitter = torch.cat([torch.zeros(2, dtype=torch.int64), torch.full((occ.shape[0],), -1)])
+    closed = closed_surface_ids(tris, torch.tensor([0, 2, tris.shape[0]]))
+    rng = np.random.default_rng(7)
+    pts = torch.tensor(np.c_[rng.uniform(-1.2, 1.2, (300, 2)), np.zeros(300)], dtype=F64)
+    t, _ = _tables(tris, emitter, pts, closed=closed, neighbors=face_neighbors(tris))
+    prov = t["prov"]
+    edge_pairs = (prov[:, 0] == CROSSING) & (prov[:, 1] == TRIANGLE_EDGE) & (prov[:, 4] == TRIANGLE_EDGE)
+    assert int(edge_pairs.sum()) > 1000
+    got = torch.ops.torchvec.shadow_shared_corner_crossings(tris, t["pieces"], prov)
+    assert torch.equal(got, _shared_corner_oracle(tris, t["pieces"], prov))
 
 
 def test_render_jvp_matches_its_vjp():

@@ -441,28 +441,12 @@ def _grazing_crossings(prov, sines, t, tri) -> torch.Tensor:
     triangle edges that share a corner (not at it): two such edges meet only there, so the
     vertex exists only because rounding made collinear edges (the halves of a split mesh
     edge, along a silhouette) cross somewhere else along them. Either way its place along
-    the planes is noise.
+    the planes is noise. The second kind is found in C++ (in torch it took 1.5 s of a 25 s
+    512^2 render with gradients).
     """
     crossing = prov[:, 0] == CROSSING
-    out = crossing & (sines < _GRAZING_SINE)
-    rows = (crossing & ~out & (prov[:, 1] == TRIANGLE_EDGE) & (prov[:, 4] == TRIANGLE_EDGE)).nonzero().squeeze(1)
-    if rows.numel() == 0:
-        return out
-    corners = tri.detach()
-
-    def ends(q, e):  # [R, 2, 3]: the edge's end corners (NaN for near-plane crossings, which match nothing)
-        pieces = t["pieces"][q]
-        at = []
-        for j in (e, (e + 1) % 3):
-            a = pieces.gather(1, (1 + 2 * j).unsqueeze(1)).squeeze(1)
-            b = pieces.gather(1, (2 + 2 * j).unsqueeze(1)).squeeze(1)
-            at.append(torch.where((a == b).unsqueeze(1), corners[pieces[:, 0], a], math.nan))
-        return torch.stack(at, 1)
-
-    ea, eb = ends(prov[rows, 2], prov[rows, 3]), ends(prov[rows, 5], prov[rows, 6])
-    shared = (ea[:, :, None, :] == eb[:, None, :, :]).all(-1).flatten(1).any(1)
-    out[rows] = shared
-    return out
+    shared = torch.ops.torchvec.shadow_shared_corner_crossings(tri.detach().contiguous(), t["pieces"], prov)
+    return crossing & ((sines < _GRAZING_SINE) | shared)
 
 
 def _across_planes(value, rows, vbeam, piece_dirs, win_dirs, tri, pts, t) -> torch.Tensor:
@@ -530,6 +514,11 @@ def _shadow_beam_directions_fake(triangles, points, beam_point, frame, window, h
     f = dict(dtype=torch.float64)
     return (points.new_empty((pieces.shape[0], 3, 3), **f), points.new_empty((beam_point.shape[0], _MAX_WINDOW_HULL, 3), **f),
             points.new_empty((provenance.shape[0], 3), **f), points.new_empty((provenance.shape[0],), **f))
+
+
+@torch.library.register_fake("torchvec::shadow_shared_corner_crossings")
+def _shadow_shared_corner_crossings_fake(triangles, pieces, provenance):
+    return provenance.new_empty((provenance.shape[0],), dtype=torch.bool)
 
 
 @torch.library.register_fake("torchvec::shadow_beam_directions_backward")

@@ -203,6 +203,43 @@ std::string shadow_directions(const ShadowDirectionInputs& in, double* piece_dir
   return std::string();
 }
 
+std::string shared_corner_crossings(const double* triangles, std::int64_t num_faces, const std::int64_t* pieces,
+                                    std::int64_t num_pieces, const std::int64_t* prov, std::int64_t num_vertices,
+                                    bool* out) {
+  for (std::int64_t q = 0; q < num_pieces; ++q) {
+    const std::int64_t* pc = pieces + 7 * q;
+    bool ok = pc[0] >= 0 && pc[0] < num_faces;
+    for (int j = 1; j < 7; ++j) ok = ok && pc[j] >= 0 && pc[j] < 3;
+    if (!ok) return "pieces row " + std::to_string(q) + ": face or corner out of range";
+  }
+  for (std::int64_t v = 0; v < num_vertices; ++v) {
+    const std::int64_t* r = prov + 7 * v;
+    out[v] = false;
+    if (r[0] != kCrossing || r[1] != kTriangleEdge || r[4] != kTriangleEdge) continue;
+    for (int side = 0; side < 2; ++side) {
+      const std::int64_t q = r[2 + 3 * side], e = r[3 + 3 * side];
+      if (q < 0 || q >= num_pieces || e < 0 || e >= 3)
+        return "provenance row " + std::to_string(v) + ": bad triangle edge";
+    }
+    // The corners at the ends of each edge; a near-plane crossing (a != b) is no corner.
+    const double* ends[2][2];
+    for (int side = 0; side < 2; ++side) {
+      const std::int64_t* pc = pieces + 7 * r[2 + 3 * side];
+      const std::int64_t e = r[3 + 3 * side];
+      for (int k = 0; k < 2; ++k) {
+        const std::int64_t j = (e + k) % 3, a = pc[1 + 2 * j], b = pc[2 + 2 * j];
+        ends[side][k] = a == b ? triangles + 9 * pc[0] + 3 * a : nullptr;
+      }
+    }
+    for (int i = 0; i < 2 && !out[v]; ++i)
+      for (int k = 0; k < 2 && !out[v]; ++k) {
+        const double *x = ends[0][i], *y = ends[1][k];
+        out[v] = x && y && x[0] == y[0] && x[1] == y[1] && x[2] == y[2];
+      }
+  }
+  return std::string();
+}
+
 void shadow_directions_backward(const ShadowDirectionInputs& in, const double* piece_dirs, const double* window_dirs,
                                 const double* grad_piece_dirs, const double* grad_vertex_dirs, double* grad_triangles,
                                 double* grad_points) {

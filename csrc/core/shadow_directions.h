@@ -51,4 +51,14 @@ void shadow_directions_backward(const ShadowDirectionInputs& in, const double* p
                                 const double* grad_piece_dirs, const double* grad_vertex_dirs, double* grad_triangles,
                                 double* grad_points);
 
+// Per provenance row [V][7]: whether it is a crossing of two triangle edges (of pieces
+// [Q][7] over triangles [F][3][3]) that share a corner, by equal coordinates (a corner of
+// the face, not a near-plane crossing). Two such edges meet only at that corner, so a
+// crossing elsewhere along them exists only because rounding made collinear edges cross
+// (torchvec/shadow_beams.py: _grazing_crossings). Returns an empty string, or what is
+// wrong with the first row naming a piece, an edge or a corner out of range.
+std::string shared_corner_crossings(const double* triangles, std::int64_t num_faces, const std::int64_t* pieces,
+                                    std::int64_t num_pieces, const std::int64_t* prov, std::int64_t num_vertices,
+                                    bool* out);
+
 }  // namespace tv

@@ -301,6 +301,22 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> shadow_beam_direction
   return {piece_dirs, window_dirs, vertex_dirs, sines};
 }
 
+at::Tensor shadow_shared_corner_crossings(const at::Tensor& triangles, const at::Tensor& pieces,
+                                          const at::Tensor& provenance) {
+  check_triangles(triangles);
+  check_cpu_contiguous(pieces, at::kLong, "pieces");
+  check_cpu_contiguous(provenance, at::kLong, "provenance");
+  TORCH_CHECK_VALUE(pieces.dim() == 2 && pieces.size(1) == 7, "pieces must have shape [Q, 7]");
+  TORCH_CHECK_VALUE(provenance.dim() == 2 && provenance.size(1) == 7, "provenance must have shape [V, 7]");
+  at::Tensor out = at::empty({provenance.size(0)}, at::kBool);
+  const std::string err = tv::shared_corner_crossings(triangles.data_ptr<double>(), triangles.size(0),
+                                                      pieces.data_ptr<std::int64_t>(), pieces.size(0),
+                                                      provenance.data_ptr<std::int64_t>(), provenance.size(0),
+                                                      out.data_ptr<bool>());
+  TORCH_CHECK_VALUE(err.empty(), err);
+  return out;
+}
+
 std::tuple<at::Tensor, at::Tensor> shadow_beam_directions_backward(
     const at::Tensor& grad_piece_dirs, const at::Tensor& grad_vertex_dirs, const at::Tensor& piece_dirs,
     const at::Tensor& window_dirs, const at::Tensor& triangles, const at::Tensor& points, const at::Tensor& beam_point,
@@ -352,6 +368,7 @@ TORCH_LIBRARY_FRAGMENT(torchvec, m) {
       "Tensor window_dirs, Tensor triangles, Tensor points, Tensor beam_point, Tensor frame, Tensor window, "
       "Tensor hull, Tensor hull_size, Tensor near, Tensor pieces, Tensor piece_beam, Tensor provenance, "
       "Tensor vertex_beam) -> (Tensor grad_triangles, Tensor grad_points)");
+  m.def("shadow_shared_corner_crossings(Tensor triangles, Tensor pieces, Tensor provenance) -> Tensor");
 }
 
 TORCH_LIBRARY_IMPL(torchvec, CPU, m) {
@@ -360,4 +377,5 @@ TORCH_LIBRARY_IMPL(torchvec, CPU, m) {
   m.impl("shadow_beam_polygons", &tvt::shadow_beam_polygons);
   m.impl("shadow_beam_directions", &tvt::shadow_beam_directions);
   m.impl("shadow_beam_directions_backward", &tvt::shadow_beam_directions_backward);
+  m.impl("shadow_shared_corner_crossings", &tvt::shadow_shared_corner_crossings);
 }
