@@ -237,10 +237,9 @@ def render(scene, mode: str = "albedo", *, tile: int = 16, aovs: bool = False, s
         (albedo, alpha, specular reflectance), through shadows and shading alike.
 
     Raises:
-        TypeError: ``scene`` is not a Scene.
+        TypeError: ``scene`` is not a Scene, or ``progress`` is neither a bool nor a callable.
         ValueError: unknown ``mode``, bad ``tile`` or ``refine``, or any invalid scene input (named);
             ``aovs=True`` with ``mode="direct"``.
-        TypeError: ``progress`` is neither a bool nor a callable.
         NotImplementedError: ``mode="direct"`` with a ``PointLight`` or a perfect-mirror
             ``Conductor`` (named).
 
@@ -263,10 +262,8 @@ def render(scene, mode: str = "albedo", *, tile: int = 16, aovs: bool = False, s
         if isinstance(refine, bool) or not isinstance(refine, (int, float)) or not 0.0 <= float(refine) <= 1.0:
             raise ValueError(f"refine must be a number in [0, 1] or a torchvec.Refinement, got {refine!r}")
         refine = Refinement(fraction=float(refine))
-    if not (isinstance(progress, bool) or progress is None or callable(progress)):
-        raise TypeError(f"progress must be a bool or a callable (stage, done, total), got {type(progress).__name__}")
-    scene.validate()
-    with _progress.reporting(progress):
+    with _progress.reporting(progress):  # checks `progress` first
+        scene.validate()
         return _render_validated(scene, mode, tile, aovs, split_penetrating, refine)
 
 
