@@ -51,3 +51,25 @@ def test_traced_beams_check_their_tree():
     with pytest.raises(ValueError, match="holds"):
         sb.visible_light_polygons(tris, emitter, pts, torch.tensor([UP] * 4, dtype=F64), torch.full((4,), -1),
                                   bvh=SceneBVH(tris[:-1]))
+
+
+def test_beam_statistics_describe_the_beams_that_made_the_polygons():
+    # benchmarks/bench_beam_categories.py's source: one row per beam, counts that match
+    # what visible_light_polygons returns, cuts only with neighbours.
+    tris, emitter, closed = _scene(1)
+    pts = _points(150, 11)
+    nrm = torch.tensor([UP], dtype=F64).expand(pts.shape[0], 3).contiguous()
+    own = torch.full((pts.shape[0],), -1)
+    nb = face_neighbors(tris)
+    stats = sb.beam_statistics(tris, emitter, pts, nrm, own, closed=closed, neighbors=nb)
+    t = sb._run_engine(tris, emitter, pts, nrm, own, SceneBVH(tris), True, closed, nb)
+    assert torch.equal(stats["point"], t["point"]) and torch.equal(stats["light"], t["light"])
+    per_beam = torch.bincount(t["pbeam"], minlength=t["point"].shape[0]).to(F64)
+    assert torch.equal(stats["polygons"], per_beam)
+    assert bool((stats["seconds"] > 0).all()) and bool((stats["candidates"] >= stats["polygons"].clamp(max=1)).all())
+    lit, shadowed = stats["polygons"] > 0, stats["polygons"] == 0
+    assert int(shadowed.sum()) >= 1 and int((lit & (stats["cuts"] > 0)).sum()) >= 5, "needs penumbrae and umbrae"
+    plain = sb.beam_statistics(tris, emitter, pts, nrm, own)
+    assert float(plain["cuts"].sum()) == 0.0  # no neighbours: occluders are cut out whole
+    with pytest.raises(ValueError, match="neighbors"):
+        sb.beam_statistics(tris, emitter, pts, nrm, own, neighbors=torch.full_like(nb, tris.shape[0]))

@@ -231,6 +231,16 @@ def _shift_pieces(prov: torch.Tensor, pieces_before: int) -> torch.Tensor:
 _BEAMS_QUERY_THE_TREE = True
 
 
+def _set_up_chunks(tri_d, emitter, pts_d, nrm_d, own_face, interior_boxes, chunk):
+    """Per chunk of ``chunk`` points: (first point, points, normals, own faces, the beam
+    set-up's tables for them)."""
+    for s0 in range(0, pts_d.shape[0], chunk):
+        sl = slice(s0, s0 + chunk)
+        p, n, o = pts_d[sl], nrm_d[sl], own_face[sl]
+        yield s0, p, n, o, torch.ops.torchvec.shadow_beam_setup(tri_d, emitter, p, n, o, MAX_LIGHT_HALF_ANGLE,
+                                                                 interior_boxes)
+
+
 def _run_engine(tri_d, emitter, pts_d, nrm_d, own_face, bvh, subtract=True, closed=None, neighbors=None,
                 interior_boxes=None):
     """The C++ stages over chunks of points; returns the concatenated tables."""
@@ -238,11 +248,8 @@ def _run_engine(tri_d, emitter, pts_d, nrm_d, own_face, bvh, subtract=True, clos
                            "pieces", "piece_beam")}
     num_beams = num_pieces = num_verts = 0
     chunk = _POINTS_PER_TRACED_CHUNK if _BEAMS_QUERY_THE_TREE else _POINTS_PER_CHUNK
-    for s0 in range(0, pts_d.shape[0], chunk):
-        sl = slice(s0, s0 + chunk)
-        p, n, o = pts_d[sl], nrm_d[sl], own_face[sl]
-        point, light, frame, window, hull, hull_size, near, far, corners = torch.ops.torchvec.shadow_beam_setup(
-            tri_d, emitter, p, n, o, MAX_LIGHT_HALF_ANGLE, interior_boxes)
+    for s0, p, n, o, beams in _set_up_chunks(tri_d, emitter, pts_d, nrm_d, own_face, interior_boxes, chunk):
+        point, light, frame, window, hull, hull_size, near, far, corners = beams
         if point.shape[0] == 0:
             progress.advance(p.shape[0])
             continue
@@ -607,16 +614,7 @@ def visible_light_polygons(triangles, emitter, points, normals, own_face, bvh=No
     if pts.shape[0] == 0 or not bool((emitter >= 0).any()):
         return _empty()
     tri_d = tri.detach().contiguous()
-    if bvh is None:
-        bvh = SceneBVH(tri_d)
-    if closed is not None:
-        closed = _index_tensor(closed, "closed", tri.shape[0])
-    if neighbors is not None:
-        neighbors = _index_tensor(neighbors, "neighbors", tri.shape[0], 3)
-        if bool(((neighbors < -1) | (neighbors >= tri.shape[0])).any()):
-            raise ValueError(f"neighbors values must be -1 or a face index in [0, {tri.shape[0]})")
-    if interior_boxes is not None:
-        interior_boxes = _box_table(interior_boxes)
+    bvh, closed, neighbors, interior_boxes = _optional_tables(tri_d, bvh, closed, neighbors, interior_boxes)
     t = _run_engine(tri_d, emitter, pts.detach().contiguous(), nrm.detach().contiguous(), own_face, bvh, bool(subtract),
                     closed, neighbors, interior_boxes)
     if t is None or t["pbeam"].shape[0] == 0:
@@ -636,3 +634,55 @@ def visible_light_polygons(triangles, emitter, points, normals, own_face, bvh=No
         counts, point, face = counts[keep], point[keep], face[keep]
         offsets = torch.cat([torch.zeros(1, dtype=torch.int64), torch.cumsum(counts, 0)])
     return LightPolygons(_unit(dirs), offsets, point, face, emitter[face])
+
+
+def _optional_tables(tri_d, bvh, closed, neighbors, interior_boxes):
+    """The tree (built when None) and the checked optional tables of visible_light_polygons."""
+    if bvh is None:
+        bvh = SceneBVH(tri_d)
+    if closed is not None:
+        closed = _index_tensor(closed, "closed", tri_d.shape[0])
+    if neighbors is not None:
+        neighbors = _index_tensor(neighbors, "neighbors", tri_d.shape[0], 3)
+        if bool(((neighbors < -1) | (neighbors >= tri_d.shape[0])).any()):
+            raise ValueError(f"neighbors values must be -1 or a face index in [0, {tri_d.shape[0]})")
+    if interior_boxes is not None:
+        interior_boxes = _box_table(interior_boxes)
+    return bvh, closed, neighbors, interior_boxes
+
+
+# Columns of beam_statistics (csrc/core/shadow_beams.h: BeamStat).
+BEAM_STAT_COLUMNS = ("seconds", "candidates", "pieces", "cuts", "polygons")
+
+
+def beam_statistics(triangles, emitter, points, normals, own_face, bvh=None, *, closed=None, neighbors=None,
+                    interior_boxes=None, subtract: bool = True) -> dict:
+    """What each shadow beam of :func:`visible_light_polygons` (same arguments) costs and does.
+
+    For benchmarks (``benchmarks/bench_beam_categories.py``): the beams are made and traced
+    as there, and their polygons dropped. Returns a dict of tensors ``[B]``: ``point``,
+    ``light``, and per :data:`BEAM_STAT_COLUMNS` column: ``seconds`` (wall time of the
+    beam on its thread), ``candidates`` (faces the scene BVH returned), ``pieces`` (what
+    the engine received), ``cuts`` (cuts along occluder edges), ``polygons`` (light
+    polygons kept, before the horizon clip).
+    """
+    tri, emitter, pts, nrm, own_face = _validate(triangles, emitter, points, normals, own_face, bvh)
+    tri_d = tri.detach().contiguous()
+    bvh, closed, neighbors, interior_boxes = _optional_tables(tri_d, bvh, closed, neighbors, interior_boxes)
+    pts_d, nrm_d = pts.detach().contiguous(), nrm.detach().contiguous()
+    rows, point, light = [], [], []
+    for s0, p, n, o, beams in _set_up_chunks(tri_d, emitter, pts_d, nrm_d, own_face, interior_boxes,
+                                             _POINTS_PER_TRACED_CHUNK):
+        b_point, b_light, frame, window, hull, hull_size, near, far, _ = beams
+        if b_point.shape[0] == 0:
+            continue
+        rows.append(bvh._tree.shadow_beam_statistics(tri_d, emitter, p, n, o, b_point, b_light, frame, window, hull,
+                                                     hull_size, near, far, bool(subtract), closed, neighbors,
+                                                     interior_boxes))
+        point.append(b_point + s0)
+        light.append(b_light)
+    table = torch.cat(rows) if rows else torch.zeros(0, len(BEAM_STAT_COLUMNS), dtype=torch.float64)
+    out = {"point": torch.cat(point) if point else torch.zeros(0, dtype=torch.int64),
+           "light": torch.cat(light) if light else torch.zeros(0, dtype=torch.int64)}
+    out.update({name: table[:, k] for k, name in enumerate(BEAM_STAT_COLUMNS)})
+    return out

@@ -2,6 +2,7 @@
 #include "shadow_beams.h"
 
 #include <algorithm>
+#include <chrono>
 #include <cmath>
 #include <limits>
 #include <stdexcept>
@@ -666,6 +667,7 @@ struct BeamScratch {
   std::vector<SettledNode> settled;     // the same, sorted by first slot
   std::vector<std::int32_t> settled_stack;
   std::vector<std::int32_t> shade_boxes;  // interior boxes near enough to prove for this beam
+  double* stats = nullptr;  // this beam's row of the statistics (kBeamStatColumns), or nullptr
 };
 
 // Relative margin (of the scene's size and the point's distance from it) of the boxes
@@ -886,6 +888,7 @@ bool run_beam_once(const ShadowInputs& in, const ShadowBeams& beams, std::int64_
     hits = ts.hits.data();
     num_hits = std::int64_t(ts.hits.size());
   }
+  if (ts.stats) ts.stats[kStatCandidates] = double(num_hits);
   // Candidates given by the caller still hold them; the tree's query left them out.
   auto cull = [&](std::int64_t f, int side) {
     if (!counted || tracer.bvh || in.closed[f] == 0 || in.emitter[f] >= 0) return false;
@@ -1022,6 +1025,7 @@ bool run_beam_once(const ShadowInputs& in, const ShadowBeams& beams, std::int64_
     for (std::int64_t i = 0; i < n; ++i)
       if (labels[i] == 0) labels[i] = in.num_faces + 1 + i;
   }
+  if (ts.stats) ts.stats[kStatPieces] = double(n);
   VectorizeOptions opt;
   opt.split_penetrating = true;
   opt.split_uncovered = false;  // line_row has no record for a constant line of the beam
@@ -1073,6 +1077,7 @@ bool run_beam_once(const ShadowInputs& in, const ShadowBeams& beams, std::int64_
           if (may_shade &&
               tracer.hidden->shades(p, ts.shade_boxes, face + 3 * pieces[i].a[e], face + 3 * pieces[i].a[(e + 1) % 3]))
             continue;
+          if (ts.stats) ts.stats[kStatCuts] += 1.0;
           if (!engine.cut_along(i, e)) {  // not reached: a regular occluder lies within the guard box
             engine.subtract(i);
             break;
@@ -1163,6 +1168,7 @@ bool run_beam_once(const ShadowInputs& in, const ShadowBeams& beams, std::int64_
     res.counts.push_back(std::int64_t(poly.ring.size()));
     res.face.push_back(pieces[poly.owner].face);
     res.poly_beam.push_back(bi);
+    if (ts.stats) ts.stats[kStatPolygons] += 1.0;
   }
   return true;
 }
@@ -1170,8 +1176,18 @@ bool run_beam_once(const ShadowInputs& in, const ShadowBeams& beams, std::int64_
 void run_beam(const ShadowInputs& in, const ShadowBeams& beams, std::int64_t bi, const std::int64_t* hits,
               std::int64_t num_hits, bool subtract, const LightPlanes& planes, const Tracer& tracer, BeamScratch& ts,
               Vectorizer& engine, BeamResult& res) {
-  if (!run_beam_once(in, beams, bi, hits, num_hits, subtract, planes, tracer, true, ts, engine, res))
+  const auto start = std::chrono::steady_clock::now();
+  // A retry (below) counts afresh: the row describes the run that made the polygons.
+  auto clear_stats = [&] {
+    if (ts.stats) std::fill(ts.stats, ts.stats + kBeamStatColumns, 0.0);
+  };
+  clear_stats();
+  if (!run_beam_once(in, beams, bi, hits, num_hits, subtract, planes, tracer, true, ts, engine, res)) {
+    clear_stats();
     run_beam_once(in, beams, bi, hits, num_hits, subtract, planes, tracer, false, ts, engine, res);
+  }
+  if (ts.stats)
+    ts.stats[kStatSeconds] = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
 }
 
 }  // namespace
@@ -1218,7 +1234,8 @@ namespace {
 
 // Both entry points: the beams in parallel, then their results in beam order.
 void run_beams(const ShadowInputs& in, const ShadowBeams& beams, const std::int64_t* hit_offsets,
-               const std::int64_t* hit_indices, const Tracer& tracer, bool subtract, ShadowPolygons& out) {
+               const std::int64_t* hit_indices, const Tracer& tracer, bool subtract, ShadowPolygons& out,
+               std::vector<double>* stats) {
   const std::int64_t nb = beams.count();
   const auto by_light = faces_by_light(in);
   const LightPlanes planes = light_planes(in, by_light);
@@ -1229,6 +1246,7 @@ void run_beams(const ShadowInputs& in, const ShadowBeams& beams, const std::int6
   constexpr std::int64_t kBlock = 8;  // beams per result table (and per work item)
   const std::int64_t num_blocks = (nb + kBlock - 1) / kBlock;
   std::vector<BeamResult> per(static_cast<std::size_t>(num_blocks));
+  if (stats) stats->assign(std::size_t(nb * kBeamStatColumns), 0.0);
 #ifdef TORCHVEC_WITH_OPENMP
 #pragma omp parallel if (nb >= kMinParallelBeams)
 #endif
@@ -1243,6 +1261,7 @@ void run_beams(const ShadowInputs& in, const ShadowBeams& beams, const std::int6
       for (std::int64_t b = k * kBlock; b < end; ++b) {
         const std::int64_t* hits = hit_indices ? hit_indices + hit_offsets[b] : nullptr;
         const std::int64_t num_hits = hit_indices ? hit_offsets[b + 1] - hit_offsets[b] : 0;
+        ts.stats = stats ? stats->data() + kBeamStatColumns * b : nullptr;
         run_beam(in, beams, b, hits, num_hits, subtract, planes, traced, ts, engine, per[std::size_t(k)]);
       }
     }
@@ -1283,11 +1302,11 @@ void run_beams(const ShadowInputs& in, const ShadowBeams& beams, const std::int6
 
 void shadow_beam_polygons(const ShadowInputs& in, const ShadowBeams& beams, const std::int64_t* hit_offsets,
                           const std::int64_t* hit_indices, bool subtract, ShadowPolygons& out) {
-  run_beams(in, beams, hit_offsets, hit_indices, Tracer{}, subtract, out);
+  run_beams(in, beams, hit_offsets, hit_indices, Tracer{}, subtract, out, nullptr);
 }
 
 void shadow_beam_polygons_traced(const ShadowInputs& in, const ShadowBeams& beams, const SceneBvh& bvh, bool subtract,
-                                 ShadowPolygons& out) {
+                                 ShadowPolygons& out, std::vector<double>* stats) {
   if (bvh.num_triangles() != in.num_faces)
     throw std::invalid_argument("the scene BVH holds " + std::to_string(bvh.num_triangles()) + " triangles, not " +
                                 std::to_string(in.num_faces));
@@ -1306,7 +1325,7 @@ void shadow_beam_polygons_traced(const ShadowInputs& in, const ShadowBeams& beam
     settled.build(bvh, in.triangles, in.neighbors, in.emitter, in.closed);
     tracer.settled = &settled;
   }
-  run_beams(in, beams, nullptr, nullptr, tracer, subtract, out);
+  run_beams(in, beams, nullptr, nullptr, tracer, subtract, out, stats);
 }
 
 }  // namespace tv

@@ -150,7 +150,15 @@ void shadow_beam_polygons(const ShadowInputs& in, const ShadowBeams& beams, cons
 // their faces (settled_nodes.h): the same polygons as reading them. Throws
 // std::invalid_argument naming a beam the BVH refuses, or for a BVH over another number
 // of triangles.
+//
+// `stats` (nullptr: none) receives kBeamStatColumns values per beam, in beam order, for
+// benchmarks/bench_beam_categories.py: what each beam cost and did.
 void shadow_beam_polygons_traced(const ShadowInputs& in, const ShadowBeams& beams, const SceneBvh& bvh, bool subtract,
-                                 ShadowPolygons& out);
+                                 ShadowPolygons& out, std::vector<double>* stats = nullptr);
+
+// Columns of the per-beam statistics: wall seconds of the beam (its thread's), candidate
+// faces the scene BVH returned, pieces the engine received, cuts along occluder edges
+// (the outline path), light polygons kept.
+enum BeamStat { kStatSeconds = 0, kStatCandidates, kStatPieces, kStatCuts, kStatPolygons, kBeamStatColumns };
 
 }  // namespace tv

@@ -152,6 +152,20 @@ struct SceneBvhClass : torch::CustomClassHolder {
                                        interior_boxes);
   }
 
+  // Its per-beam statistics instead of its polygons (torch/shadow_op.h).
+  at::Tensor shadow_beam_statistics(const at::Tensor& triangles, const at::Tensor& emitter, const at::Tensor& points,
+                                    const at::Tensor& normals, const at::Tensor& own_face,
+                                    const at::Tensor& beam_point, const at::Tensor& beam_light,
+                                    const at::Tensor& frame, const at::Tensor& window, const at::Tensor& hull,
+                                    const at::Tensor& hull_size, const at::Tensor& near, const at::Tensor& far,
+                                    bool subtract, const std::optional<at::Tensor>& closed,
+                                    const std::optional<at::Tensor>& neighbors,
+                                    const std::optional<at::Tensor>& interior_boxes) {
+    return shadow_beam_statistics_traced(bvh, triangles, emitter, points, normals, own_face, beam_point, beam_light,
+                                         frame, window, hull, hull_size, near, far, subtract, closed, neighbors,
+                                         interior_boxes);
+  }
+
   std::int64_t num_triangles() { return bvh.num_triangles(); }
   std::int64_t num_nodes() { return std::int64_t(bvh.nodes().size()); }
   std::int64_t depth() { return bvh.depth(); }
@@ -176,6 +190,7 @@ TORCH_LIBRARY_FRAGMENT(torchvec, m) {
       .def("nodes", &tvt::SceneBvhClass::nodes)
       .def("order", &tvt::SceneBvhClass::order)
       .def("shadow_beam_polygons", &tvt::SceneBvhClass::shadow_beam_polygons)
+      .def("shadow_beam_statistics", &tvt::SceneBvhClass::shadow_beam_statistics)
       .def("num_triangles", &tvt::SceneBvhClass::num_triangles)
       .def("num_nodes", &tvt::SceneBvhClass::num_nodes)
       .def("depth", &tvt::SceneBvhClass::depth);

@@ -210,23 +210,54 @@ ShadowPolygonTensors shadow_beam_polygons(
   return polygon_tensors(out);
 }
 
-ShadowPolygonTensors shadow_beam_polygons_traced(
-    const tv::SceneBvh& bvh, const at::Tensor& triangles, const at::Tensor& emitter, const at::Tensor& points,
-    const at::Tensor& normals, const at::Tensor& own_face, const at::Tensor& beam_point, const at::Tensor& beam_light,
-    const at::Tensor& frame, const at::Tensor& window, const at::Tensor& hull, const at::Tensor& hull_size,
-    const at::Tensor& near, const at::Tensor& far, bool subtract, const c10::optional<at::Tensor>& closed,
-    const c10::optional<at::Tensor>& neighbors, const c10::optional<at::Tensor>& interior_boxes) {
+namespace {
+
+// Stage 2 with the tree; `stats` as in tv::shadow_beam_polygons_traced.
+tv::ShadowPolygons run_traced(const tv::SceneBvh& bvh, const at::Tensor& triangles, const at::Tensor& emitter,
+                              const at::Tensor& points, const at::Tensor& normals, const at::Tensor& own_face,
+                              const at::Tensor& beam_point, const at::Tensor& beam_light, const at::Tensor& frame,
+                              const at::Tensor& window, const at::Tensor& hull, const at::Tensor& hull_size,
+                              const at::Tensor& near, const at::Tensor& far, bool subtract,
+                              const c10::optional<at::Tensor>& closed, const c10::optional<at::Tensor>& neighbors,
+                              const c10::optional<at::Tensor>& interior_boxes, std::vector<double>* stats) {
   tv::ShadowInputs in = shadow_inputs(triangles, emitter, points, normals, own_face);
   take_interior_boxes(in, interior_boxes);
   const tv::ShadowBeams beams =
       polygon_inputs(in, beam_point, beam_light, frame, window, hull, hull_size, near, closed, neighbors, far);
   tv::ShadowPolygons out;
   try {
-    tv::shadow_beam_polygons_traced(in, beams, bvh, subtract, out);
+    tv::shadow_beam_polygons_traced(in, beams, bvh, subtract, out, stats);
   } catch (const std::invalid_argument& e) {
     TORCH_CHECK_VALUE(false, e.what());
   }
+  return out;
+}
+
+}  // namespace
+
+ShadowPolygonTensors shadow_beam_polygons_traced(
+    const tv::SceneBvh& bvh, const at::Tensor& triangles, const at::Tensor& emitter, const at::Tensor& points,
+    const at::Tensor& normals, const at::Tensor& own_face, const at::Tensor& beam_point, const at::Tensor& beam_light,
+    const at::Tensor& frame, const at::Tensor& window, const at::Tensor& hull, const at::Tensor& hull_size,
+    const at::Tensor& near, const at::Tensor& far, bool subtract, const c10::optional<at::Tensor>& closed,
+    const c10::optional<at::Tensor>& neighbors, const c10::optional<at::Tensor>& interior_boxes) {
+  tv::ShadowPolygons out = run_traced(bvh, triangles, emitter, points, normals, own_face, beam_point, beam_light, frame,
+                                      window, hull, hull_size, near, far, subtract, closed, neighbors, interior_boxes,
+                                      nullptr);
   return polygon_tensors(out);
+}
+
+at::Tensor shadow_beam_statistics_traced(
+    const tv::SceneBvh& bvh, const at::Tensor& triangles, const at::Tensor& emitter, const at::Tensor& points,
+    const at::Tensor& normals, const at::Tensor& own_face, const at::Tensor& beam_point, const at::Tensor& beam_light,
+    const at::Tensor& frame, const at::Tensor& window, const at::Tensor& hull, const at::Tensor& hull_size,
+    const at::Tensor& near, const at::Tensor& far, bool subtract, const c10::optional<at::Tensor>& closed,
+    const c10::optional<at::Tensor>& neighbors, const c10::optional<at::Tensor>& interior_boxes) {
+  std::vector<double> stats;
+  run_traced(bvh, triangles, emitter, points, normals, own_face, beam_point, beam_light, frame, window, hull, hull_size,
+             near, far, subtract, closed, neighbors, interior_boxes, &stats);
+  const std::int64_t rows = std::int64_t(stats.size() / tv::kBeamStatColumns);
+  return adopt_as_tensor(std::move(stats), {rows, tv::kBeamStatColumns}, at::kDouble);
 }
 
 namespace {

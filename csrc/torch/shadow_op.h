@@ -24,4 +24,13 @@ ShadowPolygonTensors shadow_beam_polygons_traced(
     const at::Tensor& near, const at::Tensor& far, bool subtract, const c10::optional<at::Tensor>& closed,
     const c10::optional<at::Tensor>& neighbors, const c10::optional<at::Tensor>& interior_boxes);
 
+// The same beams run for their per-beam statistics [B, tv::kBeamStatColumns] (float64,
+// csrc/core/shadow_beams.h names the columns); the polygons are dropped.
+at::Tensor shadow_beam_statistics_traced(
+    const tv::SceneBvh& bvh, const at::Tensor& triangles, const at::Tensor& emitter, const at::Tensor& points,
+    const at::Tensor& normals, const at::Tensor& own_face, const at::Tensor& beam_point, const at::Tensor& beam_light,
+    const at::Tensor& frame, const at::Tensor& window, const at::Tensor& hull, const at::Tensor& hull_size,
+    const at::Tensor& near, const at::Tensor& far, bool subtract, const c10::optional<at::Tensor>& closed,
+    const c10::optional<at::Tensor>& neighbors, const c10::optional<at::Tensor>& interior_boxes);
+
 }  // namespace tvt
