@@ -1176,7 +1176,8 @@ bool run_beam_once(const ShadowInputs& in, const ShadowBeams& beams, std::int64_
 void run_beam(const ShadowInputs& in, const ShadowBeams& beams, std::int64_t bi, const std::int64_t* hits,
               std::int64_t num_hits, bool subtract, const LightPlanes& planes, const Tracer& tracer, BeamScratch& ts,
               Vectorizer& engine, BeamResult& res) {
-  const auto start = std::chrono::steady_clock::now();
+  using Clock = std::chrono::steady_clock;
+  const Clock::time_point start = ts.stats ? Clock::now() : Clock::time_point();
   // A retry (below) counts afresh: the row describes the run that made the polygons.
   auto clear_stats = [&] {
     if (ts.stats) std::fill(ts.stats, ts.stats + kBeamStatColumns, 0.0);
@@ -1187,7 +1188,7 @@ void run_beam(const ShadowInputs& in, const ShadowBeams& beams, std::int64_t bi,
     run_beam_once(in, beams, bi, hits, num_hits, subtract, planes, tracer, false, ts, engine, res);
   }
   if (ts.stats)
-    ts.stats[kStatSeconds] = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+    ts.stats[kStatSeconds] = std::chrono::duration<double>(Clock::now() - start).count();
 }
 
 }  // namespace
