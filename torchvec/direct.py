@@ -319,7 +319,7 @@ def _shade_groups_in_batches(table, points, normals, own_face, member_group, mem
     if num_groups <= _GROUPS_PER_BATCH:
         out = shade_members(table, points, normals, own_face, member_group, member_face, origin, member_normals)
         if report is not None:
-            report.advance(start + num_groups - report.done)
+            report.reach(start + num_groups)
         return out
     out = torch.zeros(member_face.shape[0], 3, dtype=torch.float64)
     for g0 in range(0, num_groups, _GROUPS_PER_BATCH):
@@ -329,7 +329,7 @@ def _shade_groups_in_batches(table, points, normals, own_face, member_group, mem
                              member_face[members], origin, member_normals[members])
         out = out.index_add(0, members, part)
         if report is not None:
-            report.advance(start + g1 - report.done)
+            report.reach(start + g1)
     return out
 
 

@@ -51,9 +51,13 @@ class Progress:
 
     def advance(self, units: int) -> None:
         """``units`` of the current stage done (clamped to its total)."""
-        if units:
+        if units > 0:
             self.done = min(self.total, self.done + int(units))
             self._report()
+
+    def reach(self, done: int) -> None:
+        """The current stage has done at least ``done`` units (clamped to its total)."""
+        self.advance(done - self.done)
 
     def _report(self) -> None:
         if self.stage is not None:

@@ -273,8 +273,6 @@ def _run_engine(tri_d, emitter, pts_d, nrm_d, own_face, bvh, subtract=True, clos
         out["hull_size"].append(hull_size)
         out["near"].append(near)
         out["dirs"].append(dirs)
-        if num_beams == 0:
-            first_offsets = offsets
         out["offsets"].append(offsets[1:] + num_verts)
         out["pbeam"].append(pbeam + num_beams)
         out["face"].append(face)
@@ -287,11 +285,8 @@ def _run_engine(tri_d, emitter, pts_d, nrm_d, own_face, bvh, subtract=True, clos
         progress.advance(p.shape[0])  # a render's progress (torchvec.progress), if one is reported
     if num_beams == 0:
         return None
-    if len(out["point"]) == 1:  # one chunk: its tables as they are (a copy of each cost 0.3-0.6 s at 512^2)
-        cat = {k: v[0] for k, v in out.items()}
-        cat["offsets"] = first_offsets
-        return cat
-    cat = {k: torch.cat(v) for k, v in out.items()}
+    # One chunk: its tables as they are (a copy of each cost 0.3-0.6 s at 512^2).
+    cat = {k: v[0] if len(v) == 1 else torch.cat(v) for k, v in out.items()}
     cat["offsets"] = torch.cat([torch.zeros(1, dtype=torch.int64), cat["offsets"]])
     return cat
 

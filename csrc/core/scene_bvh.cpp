@@ -391,6 +391,17 @@ std::string SceneBvh::query_one(const BeamBatch& beam, const BehindCull* cull, s
   return err;
 }
 
+bool SceneBvh::frustum_meets_box(const BeamBatch& beam, const double* lo, const double* hi) const {
+  if (beam.count != 1 || beam.k < 3 || beam.k > kMaxWindowCorners || nodes_.empty()) return true;
+  Frustum f;
+  if (!make_frustum(beam, 0, center_, radius_, f).empty()) return true;
+  SceneBvhNode box{};
+  std::copy(lo, lo + 3, box.lo);
+  std::copy(hi, hi + 3, box.hi);
+  std::uint64_t mask = f.planes == 64 ? ~std::uint64_t(0) : (std::uint64_t(1) << f.planes) - 1;
+  return box_test(box, f, mask);
+}
+
 void SceneBvh::segment_leaves(const double* origin, const double* dir, double tmax, double margin,
                               std::vector<std::int64_t>& out, SceneBvhScratch& scratch) const {
   if (nodes_.empty()) return;

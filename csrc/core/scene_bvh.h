@@ -134,6 +134,11 @@ class SceneBvh {
   std::string query_one(const BeamBatch& beam, const BehindCull* cull, std::vector<std::int64_t>& hits,
                         SceneBvhScratch& scratch, const NodeFilter* filter = nullptr) const;
 
+  // Whether the box [lo, hi] passes the frustum test of beam 0 of `beam` as a node's box
+  // would in query_one (planes with the query's margin): when it does not, no triangle
+  // inside the box is among that query's hits. A beam query_one refuses meets every box.
+  bool frustum_meets_box(const BeamBatch& beam, const double* lo, const double* hi) const;
+
   // Appends the triangles of every leaf whose box, grown by `margin` on every side, meets
   // the segment origin + t dir, 0 <= t <= tmax: every triangle that passes within `margin`
   // of the segment, and others (callers test them exactly).

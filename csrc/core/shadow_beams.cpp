@@ -397,7 +397,8 @@ struct LightPlanes {
   std::vector<signed char> mesh_side; // [M + 1][L]: +1 / -1 when mesh m lies wholly on that side, else 0
   std::int64_t lights = 0;
   std::vector<std::int64_t> meshes_on;  // [L][2]: how many meshes lie wholly on side -1 / +1
-  std::vector<double> mesh_box;       // [M + 1][6]: lo, hi of each closed mesh's corners
+  std::vector<double> mesh_lo, mesh_hi;  // [M + 1][3]: bounding box of each closed mesh's corners
+  std::int64_t meshes() const { return std::int64_t(mesh_lo.size() / 3); }  // M + 1
   int side_of(std::int64_t mesh, std::int64_t light) const { return mesh_side[std::size_t(mesh * lights + light)]; }
   std::int64_t count_on(std::int64_t light, int side) const { return meshes_on[std::size_t(2 * light + (side > 0))]; }
 };
@@ -438,19 +439,16 @@ LightPlanes light_planes(const ShadowInputs& in, const std::vector<std::vector<s
   // lo/hi signed distance of each mesh's vertices to each planar light's plane.
   const std::size_t cells = std::size_t((meshes + 1) * lp.lights);
   std::vector<double> lo(cells, std::numeric_limits<double>::infinity()), hi(cells, -std::numeric_limits<double>::infinity());
-  lp.mesh_box.assign(std::size_t(6 * (meshes + 1)), 0.0);
-  for (std::int64_t m = 0; m <= meshes; ++m)
-    for (int c = 0; c < 3; ++c)
-      lp.mesh_box[6 * m + c] = std::numeric_limits<double>::infinity(),
-      lp.mesh_box[6 * m + 3 + c] = -std::numeric_limits<double>::infinity();
+  lp.mesh_lo.assign(std::size_t(3 * (meshes + 1)), std::numeric_limits<double>::infinity());
+  lp.mesh_hi.assign(std::size_t(3 * (meshes + 1)), -std::numeric_limits<double>::infinity());
   if (meshes > 0) {
     for (std::int64_t f = 0; f < in.num_faces; ++f) {
       const std::int64_t m = std::llabs(in.closed[f]);
       if (m == 0) continue;
       for (int j = 0; j < 9; ++j) {
-        double& lo_c = lp.mesh_box[6 * m + j % 3];
-        double& hi_c = lp.mesh_box[6 * m + 3 + j % 3];
-        lo_c = std::min(lo_c, in.triangles[9 * f + j]), hi_c = std::max(hi_c, in.triangles[9 * f + j]);
+        const std::size_t c = std::size_t(3 * m + j % 3);
+        lp.mesh_lo[c] = std::min(lp.mesh_lo[c], in.triangles[9 * f + j]);
+        lp.mesh_hi[c] = std::max(lp.mesh_hi[c], in.triangles[9 * f + j]);
       }
       for (std::int64_t l = 0; l < lp.lights; ++l) {
         if (!lp.planar[l]) continue;
@@ -472,30 +470,6 @@ LightPlanes light_planes(const ShadowInputs& in, const std::vector<std::vector<s
     for (std::int64_t l = 0; l < lp.lights; ++l)
       if (const int side = lp.side_of(m, l)) ++lp.meshes_on[std::size_t(2 * l + (side > 0))];
   return lp;
-}
-
-// Relative margin of frustum_misses_box: far above the scene BVH's own (2^-32 of the
-// scene's reach), so that no face inside the box can be among the beam's candidates.
-constexpr double kMeshBoxMargin = 1e-9;
-
-// Whether the box [lo, hi] lies wholly outside one side plane of the pyramid from p through
-// the window corners (k of them, counter-clockwise seen from p), by a margin.
-bool frustum_misses_box(const double* p, const double* corners, int k, const double* lo, const double* hi) {
-  double rel[2][3];
-  for (int c = 0; c < 3; ++c) rel[0][c] = lo[c] - p[c], rel[1][c] = hi[c] - p[c];
-  const double reach = std::sqrt(std::max(dot3(rel[0], rel[0]), dot3(rel[1], rel[1])));
-  for (int i = 0; i < k; ++i) {
-    const double* w0 = corners + 3 * i;
-    const double* w1 = corners + 3 * ((i + 1) % k);
-    double e[3], r[3], m[3];
-    sub3(w1, w0, e);
-    sub3(w0, p, r);
-    cross3(e, r, m);  // inward normal (scene_bvh.h's convention)
-    double best = 0.0;
-    for (int c = 0; c < 3; ++c) best += std::max(m[c] * rel[0][c], m[c] * rel[1][c]);
-    if (best < -kMeshBoxMargin * norm3(m) * reach) return true;
-  }
-  return false;
 }
 
 // Whether some of the beam's 4 corner directions (window_dirs) leaves the point's own face
@@ -849,10 +823,13 @@ bool run_beam_once(const ShadowInputs& in, const ShadowBeams& beams, std::int64_
     if (tracer.bvh && !nothing_to_drop) {
       // Nor when the beam misses every mesh that could lose its far layer (a point on the
       // ground whose light passes beside the occluder): the query meets none of their faces.
+      // The sides only (no near or far plane): a looser test, never a wrong one.
+      BeamBatch sides = frustum;
+      sides.windows = corners, sides.k = k, sides.near = sides.far = nullptr;
       nothing_to_drop = true;
-      for (std::int64_t m = 1; m < std::int64_t(planes.mesh_box.size() / 6) && nothing_to_drop; ++m)
+      for (std::int64_t m = 1; m < planes.meshes() && nothing_to_drop; ++m)
         if (planes.side_of(m, l) == point_side)
-          nothing_to_drop = frustum_misses_box(p, corners, k, &planes.mesh_box[6 * m], &planes.mesh_box[6 * m + 3]);
+          nothing_to_drop = !tracer.bvh->frustum_meets_box(sides, &planes.mesh_lo[3 * m], &planes.mesh_hi[3 * m]);
     }
     if (point_side != 0 && t_light > 0.0 && t_light <= beams.far[bi] && !nothing_to_drop) {
       counted = true;
