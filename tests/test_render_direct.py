@@ -557,3 +557,36 @@ def test_shading_in_batches_gives_the_same_image(monkeypatch, batch_size, refine
     torch.testing.assert_close(batched, whole, rtol=1e-12, atol=1e-14)
     torch.testing.assert_close(g_batched, g_whole, rtol=1e-10, atol=1e-13)
     assert float(g_whole.abs().max()) > 0.0
+
+
+def test_horizon_vertices_are_snapped_onto_the_horizon():
+    # Light polygons come clipped to each point's horizon; in the shading frame their
+    # horizon vertices land a rounding either side of z = 0. Those just below go to z = 0
+    # (so the later clips have nothing to do), and nothing else moves.
+    from torchvec.shadow_beams import visible_light_polygons
+    from torchvec.shading import clip_polygon_to_horizon, vector_irradiance
+    from torchvec.shading.ltc import shading_frame
+
+    light = torch.tensor([[[1.0, -1, -1], [1.0, 1, 1], [1.0, 1, -1]], [[1.0, -1, -1], [1.0, -1, 1], [1.0, 1, 1]]],
+                         dtype=torch.float64)
+    g = torch.Generator().manual_seed(3)
+    n = torch.nn.functional.normalize(torch.tensor([0.0, 0.0, 1.0]) + 0.3 * torch.randn(64, 3, generator=g,
+                                      dtype=torch.float64), dim=1)
+    pts = 0.1 * torch.randn(64, 3, generator=g, dtype=torch.float64)
+    lp = visible_light_polygons(light, torch.tensor([0, 0]), pts, n, torch.full((64,), -1))
+    frame, _ = shading_frame(n, torch.tensor([0.0, 0.0, 5.0]) - pts)
+    counts = lp.offsets[1:] - lp.offsets[:-1]
+    vpoint = torch.repeat_interleave(lp.point, counts)
+    local = torch.einsum("vij,vj->vi", frame[vpoint], lp.directions)
+    assert bool((local[:, 2] < 0).any())  # rounding puts some just below (else the test is void)
+    assert float(local[:, 2].min()) > -1e-14
+    snapped = direct._snap_to_horizon(local)
+    assert float(snapped[:, 2].min()) >= 0.0
+    moved = (snapped != local).any(1)
+    assert torch.equal(snapped[moved, 2], torch.zeros(int(moved.sum()), dtype=torch.float64))
+    assert torch.equal(snapped[~moved], local[~moved])
+    clipped, offsets = clip_polygon_to_horizon(local, lp.offsets)
+    assert torch.allclose(vector_irradiance(snapped, lp.offsets), vector_irradiance(clipped, offsets), atol=1e-15)
+    far_below = local.clone()
+    far_below[0, 2] = -1e-6  # a real vertex below is not the snap's business
+    assert float(direct._snap_to_horizon(far_below)[0, 2]) == -1e-6

@@ -190,6 +190,29 @@ def _light_polygons(table: SurfaceTable, points, normals, own_face):
                                   neighbors=table.neighbors, interior_boxes=table.interior)
 
 
+# Unit directions this close below the horizon are vertices made on it (see _snap_to_horizon).
+_HORIZON_SNAP = 1e-12
+
+
+def _snap_to_horizon(local: torch.Tensor) -> torch.Tensor:
+    """Light polygon vertices ``[V, 3]`` in their points' frames, with the horizon's own
+    vertices put back on it.
+
+    visible_light_polygons clips each light polygon to its point's horizon, but in the
+    shading frame the vertices of that clip come out a few 1e-17 either side of z = 0 (the
+    frame's and the clip's rounding), and one below would run every horizon clip after
+    this (Lambert's and the LTC's) over all polygons again, for nothing: at 512^2 that was
+    0.3 s of the forward pass, 0.7 s with gradients. Those vertices lie on the horizon
+    whatever the parameters, so z = 0 is their exact value, and its zero gradient their
+    exact gradient; a light corner within 1e-12 of the horizon loses a gradient of that order.
+    """
+    z = local[:, 2]
+    barely_below = (z < 0) & (z >= -_HORIZON_SNAP)
+    if not bool(barely_below.any()):
+        return local
+    return torch.cat([local[:, :2], torch.where(barely_below, torch.zeros_like(z), z).unsqueeze(1)], 1)
+
+
 def shade_members(
     table: SurfaceTable,
     points: torch.Tensor,
@@ -234,7 +257,7 @@ def shade_members(
     frame, cos_view = shading_frame(normals, view)  # rows T1, T2, N per group
     counts = light.offsets[1:] - light.offsets[:-1]
     vert_point = torch.repeat_interleave(light.point, counts, output_size=light.directions.shape[0])
-    local = torch.einsum("vij,vj->vi", frame[vert_point], light.directions.to(torch.float64))
+    local = _snap_to_horizon(torch.einsum("vij,vj->vi", frame[vert_point], light.directions.to(torch.float64)))
     emitted = table.radiance[light.face]  # [P, 3]
     kind = table.kind[member_face]
 
