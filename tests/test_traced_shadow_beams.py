@@ -73,3 +73,26 @@ def test_beam_statistics_describe_the_beams_that_made_the_polygons():
     assert float(plain["cuts"].sum()) == 0.0  # no neighbours: occluders are cut out whole
     with pytest.raises(ValueError, match="neighbors"):
         sb.beam_statistics(tris, emitter, pts, nrm, own, neighbors=torch.full_like(nb, tris.shape[0]))
+
+
+def test_far_layers_of_closed_boxes_are_left_out_only_from_outside():
+    # A closed box between the ground and a square light: from a point below it, the
+    # box's faces seen from behind (its top, the far layer) are left out of the query once
+    # the count finds the point outside; from a point inside the box, nothing is. The count
+    # runs only when the query asks (LazyCount), so this checks that it still runs.
+    from test_shadow_beams import box, quad
+    from torchvec.closed_meshes import closed_surface_ids
+
+    tris = torch.cat([quad(-1, 1, -1, 1, 3.0), box(-0.5, 0.5, -0.5, 0.5, 1.0, 2.0)])
+    emitter = torch.tensor([0, 0] + [-1] * 12)
+    closed = closed_surface_ids(tris, torch.tensor([0, 2, 14]))
+    assert closed.tolist() == [0, 0] + [2] * 12
+    pts = torch.tensor([[0.1, 0.05, 0.0], [0.05, -0.1, 1.5]], dtype=F64)
+    nrm = torch.tensor([UP, UP], dtype=F64)
+    own = torch.full((2,), -1)
+    with_count = sb.beam_statistics(tris, emitter, pts, nrm, own, closed=closed)
+    without = sb.beam_statistics(tris, emitter, pts, nrm, own)
+    assert int(with_count["candidates"][0]) < int(without["candidates"][0])  # outside: top left out
+    assert int(with_count["candidates"][1]) == int(without["candidates"][1])  # inside: all kept
+    lp = sb.visible_light_polygons(tris, emitter, pts, nrm, own, closed=closed)
+    assert set(lp.point.tolist()) == set()  # both wholly shadowed (the second by the box's top)

@@ -630,16 +630,25 @@ void closed_windings(const ShadowInputs& in, const LightPlanes& planes, std::int
 // Whether a beam leaves out the faces seen from behind of closed mesh m: m lies wholly on
 // the point's side of the light's plane and the count found the point outside it (a mesh
 // the count never met has winding 0: outside). See closed_windings.
+struct LazyCount;
 struct DropRule {
   const LightPlanes* planes = nullptr;
   std::int64_t light = 0;
   int point_side = 0;
   const std::vector<ClosedWinding>* windings = nullptr;
+  LazyCount* lazy = nullptr;  // traced beams: `windings` are counted on first use
 };
+// Runs a lazy count (below, after the scratch it uses).
+void count_now(LazyCount& lazy);
+bool count_failed(const LazyCount& lazy);
 
 bool drops_mesh(const void* context, std::int64_t m) {
   const DropRule& r = *static_cast<const DropRule*>(context);
   if (r.planes->side_of(m, r.light) != r.point_side) return false;
+  if (r.lazy) {
+    count_now(*r.lazy);
+    if (count_failed(*r.lazy)) return false;  // keeping a far layer is never wrong
+  }
   for (const ClosedWinding& w : *r.windings)
     if (w.mesh == m) return w.outside;
   return true;
@@ -681,6 +690,7 @@ struct BeamScratch {
   CoverGrid cover_grid;
   // Traced mode.
   SceneBvhScratch bvh;
+  SceneBvhScratch count_bvh;  // the lazy count's, which runs inside the main query
   std::vector<std::int64_t> hits, near_faces, ray_faces;
   std::vector<std::int32_t> taken;     // nodes the main query settled
   std::vector<signed char> taken_side;  // their sides
@@ -693,6 +703,51 @@ struct BeamScratch {
 // Relative margin (of the scene's size and the point's distance from it) of the boxes
 // along a beam's axis: far above the rounding of the count's own near-miss tests (1e-9).
 constexpr double kAxisLeafMargin = 1e-7;
+
+// The closed-mesh count of a traced beam (closed_windings: a near-plane query, the leaves
+// along the axis, a winding count), run when the beam's main query first asks whether a
+// mesh loses its far layer (drops_mesh), that is when it meets a face or a settled node
+// of such a mesh seen from behind. Most beams never ask: the lit beams of a 512^2 cow
+// render whose frustum passes beside the cow but within its box spent a fifth of their
+// time counting. The count reads the same faces as when it ran before the main query
+// (the near query goes through the windows the main query uses), so the same far
+// layers are left out.
+struct LazyCount {
+  const ShadowInputs* in = nullptr;
+  const LightPlanes* planes = nullptr;
+  const SceneBvh* bvh = nullptr;
+  std::int64_t light = 0, own = -1;
+  int point_side = 0;
+  const double *p = nullptr, *a = nullptr, *window_dirs = nullptr;
+  double near = 0.0, far = 0.0;
+  const BeamBatch* frustum = nullptr;  // the main query's: its windows
+  BeamScratch* ts = nullptr;
+  std::vector<ClosedWinding>* windings = nullptr;
+  bool done = false, failed = false;
+};
+
+void count_now(LazyCount& c) {
+  if (c.done) return;
+  c.done = true;
+  BeamScratch& ts = *c.ts;
+  ts.near_faces.clear(), ts.ray_faces.clear();
+  BeamBatch near_query = *c.frustum;
+  const double no_near = 0.0, reach = 2.0 * c.near;
+  near_query.near = &no_near, near_query.far = &reach;
+  if (!c.bvh->query_one(near_query, nullptr, ts.near_faces, ts.count_bvh, nullptr).empty()) {
+    c.failed = true;  // not reached: the main query accepted these windows
+    return;
+  }
+  double to_center[3];
+  sub3(c.p, c.bvh->scene_center(), to_center);
+  const double margin = kAxisLeafMargin * (c.bvh->scene_radius() + norm3(to_center));
+  c.bvh->segment_leaves(c.p, c.a, c.far, margin, ts.ray_faces, ts.count_bvh);
+  closed_windings(*c.in, *c.planes, c.light, c.point_side, c.p, c.a, c.near, c.window_dirs, ts.near_faces.data(),
+                  std::int64_t(ts.near_faces.size()), ts.ray_faces.data(), std::int64_t(ts.ray_faces.size()), c.own,
+                  *c.windings);
+}
+
+bool count_failed(const LazyCount& c) { return c.failed; }
 
 
 // What a block of consecutive beams hands to the concatenation: their outputs appended
@@ -813,7 +868,9 @@ bool run_beam_once(const ShadowInputs& in, const ShadowBeams& beams, std::int64_
   std::vector<ClosedWinding>& windings = ts.windings;
   windings.clear();
   DropRule rule;
-  bool counted = false;  // the closed meshes were counted: `rule` may leave out far layers
+  bool counted = false;  // the closed meshes were (traced: will be, when asked) counted: `rule` may leave out far layers
+  LazyCount lazy;
+  double window_dirs[12];  // the beam's 4 corner directions, for the count
   // Traced mode: the frustum of the scene BVH's queries, through the engine's window (the
   // light's hull: up to 1/8 fewer candidates than through its bounding box), or through
   // the bounding box where the tree finds the hull's corners too nearly collinear.
@@ -851,7 +908,6 @@ bool run_beam_once(const ShadowInputs& in, const ShadowBeams& beams, std::int64_
   if (in.closed && planes.planar[std::size_t(l)]) {
     const double h = dot3(&planes.plane[4 * l], p) - planes.plane[4 * l + 3];
     const int point_side = h > 0.0 ? 1 : (h < 0.0 ? -1 : 0);
-    double window_dirs[12];
     for (int k = 0; k < 4; ++k) {
       const double X = cx + ((k == 1 || k == 2) ? hx : -hx), Y = cy + (k >= 2 ? hy : -hy);
       for (int c = 0; c < 3; ++c) window_dirs[3 * k + c] = a[c] + X * u[c] + Y * v[c];
@@ -879,17 +935,12 @@ bool run_beam_once(const ShadowInputs& in, const ShadowBeams& beams, std::int64_
     }
     if (point_side != 0 && t_light > 0.0 && t_light <= beams.far[bi] && !nothing_to_drop) {
       counted = true;
-      rule = DropRule{&planes, l, point_side, &windings};
+      rule = DropRule{&planes, l, point_side, &windings, nullptr};
       if (tracer.bvh) {
-        ts.near_faces.clear(), ts.ray_faces.clear();
-        if (!query(0.0, 2.0 * near, nullptr, ts.near_faces, nullptr)) return true;
-        double to_center[3];
-        sub3(p, tracer.bvh->scene_center(), to_center);
-        const double margin = kAxisLeafMargin * (tracer.bvh->scene_radius() + norm3(to_center));
-        tracer.bvh->segment_leaves(p, a, beams.far[bi], margin, ts.ray_faces, ts.bvh);
-        closed_windings(in, planes, l, point_side, p, a, near, window_dirs, ts.near_faces.data(),
-                        std::int64_t(ts.near_faces.size()), ts.ray_faces.data(), std::int64_t(ts.ray_faces.size()),
-                        own, windings);
+        lazy.in = &in, lazy.planes = &planes, lazy.bvh = tracer.bvh, lazy.light = l, lazy.own = own;
+        lazy.point_side = point_side, lazy.p = p, lazy.a = a, lazy.window_dirs = window_dirs;
+        lazy.near = near, lazy.far = beams.far[bi], lazy.frustum = &frustum, lazy.ts = &ts, lazy.windings = &windings;
+        rule.lazy = &lazy;
       } else {
         closed_windings(in, planes, l, point_side, p, a, near, window_dirs, hits, num_hits, hits, num_hits, own,
                         windings);
@@ -897,8 +948,8 @@ bool run_beam_once(const ShadowInputs& in, const ShadowBeams& beams, std::int64_
     }
   }
   if (tracer.bvh) {
-    // The beam's own near plane: the count above ran its own queries (candidate lists
-    // have none with closed meshes, for the count's sake).
+    // The beam's own near plane: the count runs its own queries (candidate lists have
+    // none with closed meshes, for the count's sake).
     BehindCull behind;
     behind.mesh = tracer.cull_mesh, behind.drops = drops_mesh, behind.context = &rule;
     ts.hits.clear();
