@@ -40,7 +40,7 @@ def test_member_normal_matches_lambert_in_its_own_frame():
     normals = _tilted([0.0, 10.0, 25.0, 5.0], [0.0, 40.0, 200.0, 300.0])
     group = torch.tensor([0, 0, 1, 1])
     fallback = torch.full((4, 3), -1.0, dtype=F64)
-    got = _own_normal_irradiance(local, lp, vpoint, vector, emitted, frame, normals, group, fallback)
+    got = _own_normal_irradiance(local[:, 2], lp, vpoint, vector, emitted, frame, normals, group, fallback)
     # Exact: Lambert's formula in each member's own frame, for its group's polygons.
     for m in range(4):
         own = lp.point == group[m]
@@ -60,7 +60,7 @@ def test_member_tilted_past_the_light_keeps_the_group_value():
     tilt = math.degrees(math.asin(lowest))
     normals = _tilted([tilt - 1.0, tilt + 1.0, 120.0], [0.0, 0.0, 0.0])
     fallback = torch.full((3, 3), 7.0, dtype=F64)
-    got = _own_normal_irradiance(local, lp, vpoint, -vector_irradiance(local, lp.offsets),
+    got = _own_normal_irradiance(local[:, 2].detach(), lp, vpoint, -vector_irradiance(local, lp.offsets),
                                  torch.ones(len(lp), 3, dtype=F64), frame, normals, torch.zeros(3, dtype=torch.int64),
                                  fallback)
     assert (got[0] != 7.0).all() and (got[1:] == 7.0).all()
@@ -76,6 +76,6 @@ def test_gradcheck_through_directions_and_normals():
     def f(loc, nrm):
         vector = -vector_irradiance(loc, lp.offsets)
         fallback = torch.zeros(2, 3, dtype=F64)
-        return _own_normal_irradiance(loc, lp, vpoint, vector, emitted, frame, nrm, torch.zeros(2, dtype=torch.int64), fallback)
+        return _own_normal_irradiance(loc[:, 2].detach(), lp, vpoint, vector, emitted, frame, nrm, torch.zeros(2, dtype=torch.int64), fallback)
 
     assert torch.autograd.gradcheck(f, (local, normals))

@@ -2,11 +2,10 @@
 
 Every front-facing emitter triangle, seen from every shading point, is one light polygon
 (its three vertices minus the point, in their winding order, which is counter-clockwise
-seen from a point on the front side). Horizon clipping is left to the integrators (both
-``polygon_irradiance`` and ``ggx_specular_integral`` clip again), so the result integrates
-exactly as the contract's clipped polygons do. Lets the pixel integration of
-``torchvec.direct`` be tested against unshadowed closed forms independently of the shadow
-beams.
+seen from a point on the front side), clipped to the point's horizon as the contract says
+(``clip_polygon_to_horizon`` in a frame of the normal, and back). Lets the pixel
+integration of ``torchvec.direct`` be tested against unshadowed closed forms independently
+of the shadow beams.
 """
 
 from __future__ import annotations
@@ -14,6 +13,23 @@ from __future__ import annotations
 from types import SimpleNamespace
 
 import torch
+
+from torchvec.shading import clip_polygon_to_horizon
+
+
+def _clip_to_horizons(directions, offsets, normals):
+    """Ragged world directions (3 per polygon) clipped to z >= 0 of each polygon's frame
+    (rows t, b, n, with n = normals [P, 3]), returned in world space."""
+    helper = torch.where((normals[:, 0].abs() < 0.9).unsqueeze(1), torch.tensor([1.0, 0, 0], dtype=normals.dtype),
+                         torch.tensor([0, 1.0, 0], dtype=normals.dtype))
+    t = torch.nn.functional.normalize(torch.linalg.cross(helper, normals, dim=1), dim=1)
+    frame = torch.stack([t, torch.linalg.cross(normals, t, dim=1), normals], 1)  # [P, 3, 3]
+    vpoly = torch.arange(normals.shape[0]).repeat_interleave(3)
+    local = torch.einsum("vij,vj->vi", frame[vpoly], directions)
+    clipped, out_offsets = clip_polygon_to_horizon(local, offsets)
+    counts = out_offsets[1:] - out_offsets[:-1]
+    vpoly = torch.arange(normals.shape[0]).repeat_interleave(counts)
+    return torch.einsum("vji,vj->vi", frame[vpoly], clipped), out_offsets, counts
 
 
 def visible_light_polygons(triangles, emitter, points, normals, own_face, bvh=None):
@@ -26,4 +42,10 @@ def visible_light_polygons(triangles, emitter, points, normals, own_face, bvh=No
     s, l = front.nonzero(as_tuple=True)
     directions = rel[s, l].reshape(-1, 3).to(torch.float64)
     offsets = torch.arange(s.shape[0] + 1, dtype=torch.int64) * 3
+    directions, offsets, counts = _clip_to_horizons(directions, offsets, normals[s].to(torch.float64))
+    keep = counts >= 3
+    if not bool(keep.all()):
+        directions = directions[keep.repeat_interleave(counts)]
+        s, l = s[keep], l[keep]
+        offsets = torch.cat([torch.zeros(1, dtype=torch.int64), torch.cumsum(counts[keep], 0)])
     return SimpleNamespace(directions=directions, offsets=offsets, point=s, face=faces[l], light=emitter[faces[l]])

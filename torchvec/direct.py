@@ -60,9 +60,7 @@ from .pixel_groups import (
 )
 from .projection import project_scene
 from .shading import (
-    clip_polygon_to_horizon,
     ggx_specular_integral,
-    polygon_irradiance,
     roughness_from_alpha,
     shading_frame,
     vector_irradiance,
@@ -257,30 +255,36 @@ def shade_members(
     frame, cos_view = shading_frame(normals, view)  # rows T1, T2, N per group
     counts = light.offsets[1:] - light.offsets[:-1]
     vert_point = torch.repeat_interleave(light.point, counts, output_size=light.directions.shape[0])
-    local = _snap_to_horizon(torch.einsum("vij,vj->vi", frame[vert_point], light.directions.to(torch.float64)))
+    directions = light.directions.to(torch.float64)
     emitted = table.radiance[light.face]  # [P, 3]
     kind = table.kind[member_face]
 
     diffuse = (kind == DIFFUSE).nonzero().squeeze(1)
     if diffuse.numel():
+        # Lambert's vector form factor is a vector: integrated over the world directions
+        # (already clipped to each point's horizon) and then turned into each group's
+        # frame, it is the same as integrated in that frame, for a rotation per polygon
+        # instead of one per vertex (512^2: 0.6 s of the backward pass went to those).
         # Counter-clockwise seen from the point: the signed form factor is negative.
+        world = -vector_irradiance(directions, light.offsets)  # [P, 3]
         if member_normals is None:
-            form, vector = -polygon_irradiance(local, light.offsets), None  # [P]
+            form, vector = (world * frame[light.point, 2]).sum(-1), None  # [P]: the normal's component
         else:
-            # All three components in one pass (the z one is the form factor).
-            clipped, clipped_offsets = clip_polygon_to_horizon(local, light.offsets)
-            vector = -vector_irradiance(clipped, clipped_offsets)  # [P, 3] in each group's frame
+            vector = torch.einsum("pij,pj->pi", frame[light.point], world)  # [P, 3] in each group's frame
             form = vector[:, 2]
         irradiance = torch.zeros(num_groups, 3, dtype=torch.float64).index_add(0, light.point, form.unsqueeze(1) * emitted)
         mf, mg = member_face[diffuse], member_group[diffuse]
         member_irradiance = irradiance[mg]
         if member_normals is not None:
-            member_irradiance = _own_normal_irradiance(local, light, vert_point, vector, emitted, frame,
+            # Elevation of each light vertex over its group's horizon (unit directions).
+            elevation = (directions.detach() * frame[vert_point, 2].detach()).sum(-1)
+            member_irradiance = _own_normal_irradiance(elevation, light, vert_point, vector, emitted, frame,
                                                        member_normals[diffuse], mg, member_irradiance)
         out = out.index_add(0, diffuse, table.albedo[mf] * member_irradiance)
 
     glossy = (kind == GGX).nonzero().squeeze(1)
     if glossy.numel():
+        local = _snap_to_horizon(torch.einsum("vij,vj->vi", frame[vert_point], directions))
         # One LTC integral per (member, light polygon of its group): the roughness is the
         # member's own, the frame and view are the group's.
         by_point = torch.argsort(light.point, stable=True)
@@ -305,11 +309,12 @@ def shade_members(
     return out
 
 
-def _own_normal_irradiance(local, light, vert_point, vector, emitted, frame, normals, group, fallback):
+def _own_normal_irradiance(elevation, light, vert_point, vector, emitted, frame, normals, group, fallback):
     """Irradiance ``[M, 3]`` of members with unit normals ``normals [M, 3]`` (world) from
-    their groups' light polygons (``local``: vertex directions in each group's frame, of
-    group ``vert_point``; ``vector``: their vector form factors ``[P, 3]``, z = the form
-    factor), ``n . F`` where every light vertex is above the member's horizon, else
+    their groups' light polygons (``elevation``: sine of each light vertex's elevation over
+    the horizon of its group ``vert_point``; ``vector``: the polygons' vector form factors
+    ``[P, 3]`` in their groups' frames, z = the form factor), ``n . F`` where every light
+    vertex is above the member's horizon, else
     ``fallback`` (see :func:`shade_members`)."""
     num_groups = frame.shape[0]
     per_group = torch.zeros(num_groups, 3, 3, dtype=torch.float64).index_add(
@@ -317,7 +322,7 @@ def _own_normal_irradiance(local, light, vert_point, vector, emitted, frame, nor
     n_local = torch.einsum("mij,mj->mi", frame[group], normals)
     # Lowest elevation of the group's light vertices (unit directions) over its horizon.
     lowest = torch.ones(num_groups, dtype=torch.float64).scatter_reduce(
-        0, vert_point, local[:, 2].detach(), reduce="amin")
+        0, vert_point, elevation.detach(), reduce="amin")
     tilt_sin = (1.0 - n_local[:, 2].detach().clamp(-1.0, 1.0) ** 2).clamp_min(0.0).sqrt()
     above = (n_local[:, 2].detach() > 0.0) & (tilt_sin <= lowest[group])
     own = torch.einsum("mi,mic->mc", n_local, per_group[group])
