@@ -590,7 +590,9 @@ def visible_light_polygons(triangles, emitter, points, normals, own_face, bvh=No
 
     Returns:
         :class:`LightPolygons` (float64). Only front faces of emitters (as seen from the point)
-        give polygons; a face may give several convex pieces.
+        give polygons; a face may give several convex pieces. Every polygon is clipped to
+        its point's horizon (``normals . d >= 0``; the clip's own vertices lie on it up to
+        rounding), so integrators need not clip again (``torchvec.direct`` does not).
 
     Raises:
         TypeError: wrong tensor types or dtypes, ``bvh`` not a SceneBVH.
