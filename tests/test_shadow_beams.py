@@ -129,55 +129,6 @@ def test_light_partly_below_horizon():
     assert abs(float(e2) - ref) < 2e-4
 
 
-def _half_light_form_factor():
-    """Form factor of the vertical light x = 1, |y|, |z| <= 1 from the origin under UP
-    (the half z >= 0 counts): perpendicular rectangle, Howell's 2 F(c, b, a)."""
-    c, b, a = 1.0, 1.0, 1.0
-    xx, yy = a / b, c / b
-    r = math.sqrt(xx * xx + yy * yy)
-    return 2 * (math.atan(1 / yy) - yy / r * math.atan(1 / r)) / (2 * math.pi)
-
-
-VERTICAL_LIGHT = torch.tensor([[[1.0, -1, -1], [1.0, 1, 1], [1.0, 1, -1]], [[1.0, -1, -1], [1.0, -1, 1], [1.0, 1, 1]]],
-                              dtype=F64)
-
-
-def test_occluders_below_the_horizon_are_not_traced():
-    # A box between the point and the part of the light below its horizon hides nothing
-    # that counts: the beam's window stops just below the horizon (clip_below_horizon),
-    # so the box is not even a candidate, and the beam is lit with no cut.
-    from torchvec.shadow_beams import beam_statistics
-
-    tris = torch.cat([VERTICAL_LIGHT, box(0.4, 0.6, -0.5, 0.5, -0.8, -0.05)])
-    emitter = torch.tensor([0, 0] + [-1] * 12)
-    _, e = run(tris, emitter, [0.0, 0.0, 0.0], UP)
-    assert abs(float(e) - _half_light_form_factor()) < 1e-12
-    pts, nrm = torch.zeros(1, 3, dtype=F64), torch.tensor([UP], dtype=F64)
-    stats = beam_statistics(tris, emitter, pts, nrm, torch.tensor([-1]))
-    assert stats["seconds"].numel() == 1
-    assert int(stats["candidates"][0]) == 2  # the light's two faces
-    assert int(stats["cuts"][0]) == 0 and int(stats["polygons"][0]) >= 1
-    # The same box raised across the horizon is traced and shades the light above it.
-    raised = torch.cat([VERTICAL_LIGHT, box(0.4, 0.6, -0.5, 0.5, -0.8, 0.3)])
-    _, e_raised = run(raised, emitter, [0.0, 0.0, 0.0], UP)
-    assert float(e_raised) < _half_light_form_factor() - 1e-3
-    ref = raycast_form_factor(raised.numpy(), [0, 1], np.zeros(3), np.array(UP), n=300)
-    assert abs(float(e_raised) - ref) < 2e-4
-
-
-def test_gradcheck_occluder_across_the_horizon():
-    # The window's horizon edge cuts the light and an occluder that crosses the horizon:
-    # the vertices it makes lie below the horizon and are clipped away, and the gradient
-    # flows through the crossings of the true horizon with the light's and the occluder's edges.
-    verts = torch.tensor([[1.0, -1, -1], [1.0, 1, 1], [1.0, 1, -1], [1.0, -1, 1],
-                          [0.5, -0.3, -0.4], [0.6, 0.3, 0.45], [0.45, 0.35, -0.2]], dtype=F64, requires_grad=True)
-    faces = [[0, 1, 2], [0, 3, 1], [4, 5, 6]]
-    pts = torch.tensor([[0.0, 0.0, 0.0], [0.05, -0.1, 0.02]], dtype=F64, requires_grad=True)
-    nraw = torch.tensor([[0.15, 0.1, 1.0], [-0.1, 0.05, 1.0]], dtype=F64, requires_grad=True)
-    f = _scalar(faces, [0, 0, -1], [-1, -1])
-    assert torch.autograd.gradcheck(f, (verts, pts, nraw), eps=1e-6, atol=1e-6)
-
-
 def test_straight_edge_penumbra_closed_form():
     # Light [-1,1]^2 at z = 2 facing down; an occluding half-plane x < 0 at z = 1. From the
     # ground point (x, y), the visible light is x_l > -x: a rectangle in closed form.

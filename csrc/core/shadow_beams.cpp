@@ -44,9 +44,6 @@ constexpr std::int64_t kMinParallelPoints = 256;
 constexpr std::int64_t kMinParallelBeams = 16;
 // Relative enlargement of the window (about its centroid) around the light's projection.
 constexpr double kWindowMargin = 1e-6;
-// Where the window's horizon edge sits below the horizon, as a fraction of the window's
-// extent in n.d (clip_below_horizon): far above the window's rounding (~1e-6).
-constexpr double kHorizonMargin = 1e-4;
 
 inline double dot3(const double* a, const double* b) { return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]; }
 inline void sub3(const double* a, const double* b, double* out) {
@@ -124,48 +121,6 @@ int convex_hull(const std::vector<double>& xy, double* hull) {
   }
   for (std::size_t i = 0; i < k; ++i) hull[2 * i] = h[i].first, hull[2 * i + 1] = h[i].second;
   return int(k);
-}
-
-// A light that reaches below the point's horizon: what lies there is clipped away after
-// tracing (torchvec/shadow_beams.py, the horizon clip), so the beam need not look there.
-// Occluders seen only below the horizon (the point's own surface curving away under it)
-// made a third of the 512^2 cow's penumbra beams "partly lit" for nothing. Clips the
-// light's projected hull (image-plane corners, k of them) to n.d >= -margin, for
-// d = a + X u + Y v: a line just below the horizon, so that rounding the window (about
-// 1e-6 of its size) never puts the horizon outside it, and every vertex the new window
-// edge makes lies below the horizon, where the horizon clip removes it. Returns the new
-// corner count, or k (hull untouched) when nothing lies below or the clipped hull would
-// have too many corners.
-int clip_below_horizon(const double* n, const double* a, const double* u, const double* v, double* hull, int k) {
-  const double sa = dot3(n, a), su = dot3(n, u), sv = dot3(n, v);
-  double x0 = hull[0], x1 = x0, y0 = hull[1], y1 = y0;
-  for (int w = 1; w < k; ++w) {
-    x0 = std::min(x0, hull[2 * w]), x1 = std::max(x1, hull[2 * w]);
-    y0 = std::min(y0, hull[2 * w + 1]), y1 = std::max(y1, hull[2 * w + 1]);
-  }
-  const double margin = kHorizonMargin * (std::fabs(su) * (x1 - x0) + std::fabs(sv) * (y1 - y0));
-  double f[kMaxWindowHull];
-  bool below = false;
-  for (int w = 0; w < k; ++w) {
-    f[w] = sa + su * hull[2 * w] + sv * hull[2 * w + 1] + margin;
-    below |= f[w] < 0.0;
-  }
-  if (!below) return k;
-  double out[2 * (kMaxWindowHull + 1)];
-  int m = 0;
-  for (int w = 0; w < k; ++w) {
-    const int x = (w + 1) % k;
-    if (f[w] >= 0.0) out[2 * m] = hull[2 * w], out[2 * m + 1] = hull[2 * w + 1], ++m;
-    if ((f[w] >= 0.0) != (f[x] >= 0.0)) {
-      const double t = f[w] / (f[w] - f[x]);
-      out[2 * m] = hull[2 * w] + t * (hull[2 * x] - hull[2 * w]);
-      out[2 * m + 1] = hull[2 * w + 1] + t * (hull[2 * x + 1] - hull[2 * w + 1]);
-      ++m;
-    }
-  }
-  if (m < 3 || m > kMaxWindowHull) return k;
-  std::copy(out, out + 2 * m, hull);
-  return m;
 }
 
 // The engine rounds its window to fixed point; it needs every corner to turn strictly left.
@@ -312,9 +267,8 @@ void setup_point(const ShadowInputs& in, const std::vector<std::vector<std::int6
       z0 = std::min(z0, z), z1 = std::max(z1, z);
     }
     double hull[2 * kMaxWindowHull];
-    int k = convex_hull(xy, hull);
+    const int k = convex_hull(xy, hull);
     if (k < 3) continue;  // the light's projection has no area: nothing to see
-    k = clip_below_horizon(n, a, u, v, hull, k);
     // Enlarge about the centroid so that the light's own edges lie strictly inside.
     double gx = 0.0, gy = 0.0;
     for (int w = 0; w < k; ++w) gx += hull[2 * w], gy += hull[2 * w + 1];

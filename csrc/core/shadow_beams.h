@@ -15,10 +15,6 @@
 //      its centroid so that the light's own edges lie strictly inside, and mapped to the
 //      engine's [-1, 1]^2 by X = cx + x hx, Y = cy + y hy (its bounding box becomes
 //      [-1, 1]^2). Occluders outside the light's outline are clipped away at once.
-//      A light reaching below the point's horizon has its hull clipped first, along a
-//      line just below the horizon (1e-4 of the hull's extent in n.d): the caller's
-//      horizon clip drops everything below it anyway, with the window-edge vertices this
-//      line makes, so occluders seen only down there are never traced.
 //      The frustum query uses the bounding box (4 corners for every beam of a batch).
 //      near = kNearFraction * (nearest front-face vertex along a), far = farthest one
 //      (times 1 + 1e-6): the frustum for the scene BVH. A light reaching further than
