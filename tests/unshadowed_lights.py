@@ -14,16 +14,14 @@ from types import SimpleNamespace
 
 import torch
 
+from test_shadow_beams import _frame
 from torchvec.shading import clip_polygon_to_horizon
 
 
 def _clip_to_horizons(directions, offsets, normals):
     """Ragged world directions (3 per polygon) clipped to z >= 0 of each polygon's frame
-    (rows t, b, n, with n = normals [P, 3]), returned in world space."""
-    helper = torch.where((normals[:, 0].abs() < 0.9).unsqueeze(1), torch.tensor([1.0, 0, 0], dtype=normals.dtype),
-                         torch.tensor([0, 1.0, 0], dtype=normals.dtype))
-    t = torch.nn.functional.normalize(torch.linalg.cross(helper, normals, dim=1), dim=1)
-    frame = torch.stack([t, torch.linalg.cross(normals, t, dim=1), normals], 1)  # [P, 3, 3]
+    (test_shadow_beams._frame of normals [P, 3]), returned in world space."""
+    frame = _frame(normals)  # [P, 3, 3]
     vpoly = torch.arange(normals.shape[0]).repeat_interleave(3)
     local = torch.einsum("vij,vj->vi", frame[vpoly], directions)
     clipped, out_offsets = clip_polygon_to_horizon(local, offsets)

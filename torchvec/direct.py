@@ -198,11 +198,12 @@ def _snap_to_horizon(local: torch.Tensor) -> torch.Tensor:
 
     visible_light_polygons clips each light polygon to its point's horizon, but in the
     shading frame the vertices of that clip come out a few 1e-17 either side of z = 0 (the
-    frame's and the clip's rounding), and one below would run every horizon clip after
-    this (Lambert's and the LTC's) over all polygons again, for nothing: at 512^2 that was
-    0.3 s of the forward pass, 0.7 s with gradients. Those vertices lie on the horizon
-    whatever the parameters, so z = 0 is their exact value, and its zero gradient their
-    exact gradient; a light corner within 1e-12 of the horizon loses a gradient of that order.
+    frame's and the clip's rounding), and one below would make the LTC's horizon clips
+    run again over all polygons, for nothing (for diffuse shading, before it moved to
+    world directions, that was 0.3 s of a 512^2 forward pass, 0.7 s with gradients).
+    Those vertices lie on the horizon whatever the parameters, so z = 0 is their exact
+    value, and its zero gradient their exact gradient; a light corner within 1e-12 of the
+    horizon loses a gradient of that order.
     """
     z = local[:, 2]
     barely_below = (z < 0) & (z >= -_HORIZON_SNAP)
@@ -322,7 +323,7 @@ def _own_normal_irradiance(elevation, light, vert_point, vector, emitted, frame,
     n_local = torch.einsum("mij,mj->mi", frame[group], normals)
     # Lowest elevation of the group's light vertices (unit directions) over its horizon.
     lowest = torch.ones(num_groups, dtype=torch.float64).scatter_reduce(
-        0, vert_point, elevation.detach(), reduce="amin")
+        0, vert_point, elevation, reduce="amin")
     tilt_sin = (1.0 - n_local[:, 2].detach().clamp(-1.0, 1.0) ** 2).clamp_min(0.0).sqrt()
     above = (n_local[:, 2].detach() > 0.0) & (tilt_sin <= lowest[group])
     own = torch.einsum("mi,mic->mc", n_local, per_group[group])

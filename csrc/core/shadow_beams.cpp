@@ -592,17 +592,13 @@ struct DropRule {
   const std::vector<ClosedWinding>* windings = nullptr;
   LazyCount* lazy = nullptr;  // traced beams: `windings` are counted on first use
 };
-// Runs a lazy count (below, after the scratch it uses).
-void count_now(LazyCount& lazy);
-bool count_failed(const LazyCount& lazy);
+// Runs a lazy count once (below, after the scratch it uses); false when it could not run.
+bool count_now(LazyCount& lazy);
 
 bool drops_mesh(const void* context, std::int64_t m) {
   const DropRule& r = *static_cast<const DropRule*>(context);
   if (r.planes->side_of(m, r.light) != r.point_side) return false;
-  if (r.lazy) {
-    count_now(*r.lazy);
-    if (count_failed(*r.lazy)) return false;  // keeping a far layer is never wrong
-  }
+  if (r.lazy && !count_now(*r.lazy)) return false;  // keeping a far layer is never wrong
   for (const ClosedWinding& w : *r.windings)
     if (w.mesh == m) return w.outside;
   return true;
@@ -680,8 +676,8 @@ struct LazyCount {
   bool done = false, failed = false;
 };
 
-void count_now(LazyCount& c) {
-  if (c.done) return;
+bool count_now(LazyCount& c) {
+  if (c.done) return !c.failed;
   c.done = true;
   BeamScratch& ts = *c.ts;
   ts.near_faces.clear(), ts.ray_faces.clear();
@@ -690,7 +686,7 @@ void count_now(LazyCount& c) {
   near_query.near = &no_near, near_query.far = &reach;
   if (!c.bvh->query_one(near_query, nullptr, ts.near_faces, ts.count_bvh, nullptr).empty()) {
     c.failed = true;  // not reached: the main query accepted these windows
-    return;
+    return false;
   }
   double to_center[3];
   sub3(c.p, c.bvh->scene_center(), to_center);
@@ -699,9 +695,8 @@ void count_now(LazyCount& c) {
   closed_windings(*c.in, *c.planes, c.light, c.point_side, c.p, c.a, c.near, c.window_dirs, ts.near_faces.data(),
                   std::int64_t(ts.near_faces.size()), ts.ray_faces.data(), std::int64_t(ts.ray_faces.size()), c.own,
                   *c.windings);
+  return true;
 }
-
-bool count_failed(const LazyCount& c) { return c.failed; }
 
 
 // What a block of consecutive beams hands to the concatenation: their outputs appended
