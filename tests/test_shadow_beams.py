@@ -129,6 +129,71 @@ def test_light_partly_below_horizon():
     assert abs(float(e2) - ref) < 2e-4
 
 
+def _half_light_form_factor():
+    """Form factor of the vertical light x = 1, |y|, |z| <= 1 from the origin under UP
+    (the half z >= 0 counts): perpendicular rectangle, Howell's 2 F(c, b, a)."""
+    c, b, a = 1.0, 1.0, 1.0
+    xx, yy = a / b, c / b
+    r = math.sqrt(xx * xx + yy * yy)
+    return 2 * (math.atan(1 / yy) - yy / r * math.atan(1 / r)) / (2 * math.pi)
+
+
+VERTICAL_LIGHT = torch.tensor([[[1.0, -1, -1], [1.0, 1, 1], [1.0, 1, -1]], [[1.0, -1, -1], [1.0, -1, 1], [1.0, 1, 1]]],
+                              dtype=F64)
+
+
+def test_occluders_below_the_horizon_are_left_out():
+    # A box between the point and the part of the light below its horizon hides only light
+    # that the horizon clip drops: its faces (every corner below the horizon) are left out
+    # of the beam, which is then lit with no cut. Raised across the horizon, it is traced.
+    from torchvec.shadow_beams import beam_statistics
+
+    tris = torch.cat([VERTICAL_LIGHT, box(0.4, 0.6, -0.5, 0.5, -0.8, -0.05)])
+    emitter = torch.tensor([0, 0] + [-1] * 12)
+    _, e = run(tris, emitter, [0.0, 0.0, 0.0], UP)
+    assert abs(float(e) - _half_light_form_factor()) < 1e-12
+    pts, nrm = torch.zeros(1, 3, dtype=F64), torch.tensor([UP], dtype=F64)
+    stats = beam_statistics(tris, emitter, pts, nrm, torch.tensor([-1]))
+    assert stats["seconds"].numel() == 1
+    assert int(stats["candidates"][0]) > 2  # the box's faces meet the beam's frustum ...
+    assert int(stats["pieces"][0]) == 2  # ... but only the light's two faces are traced
+    assert int(stats["cuts"][0]) == 0 and int(stats["polygons"][0]) >= 1
+    raised = torch.cat([VERTICAL_LIGHT, box(0.4, 0.6, -0.5, 0.5, -0.8, 0.3)])
+    _, e_raised = run(raised, emitter, [0.0, 0.0, 0.0], UP)
+    assert float(e_raised) < _half_light_form_factor() - 1e-3
+    ref = raycast_form_factor(raised.numpy(), [0, 1], np.zeros(3), np.array(UP), n=300)
+    assert abs(float(e_raised) - ref) < 2e-4
+
+
+def test_light_polygons_on_the_horizon_are_dropped():
+    # A light that reaches above the horizon by a rounding error only: clipped to the
+    # horizon it keeps no area, and its polygons are dropped, so that every polygon rises
+    # above the horizon (torchvec.direct's own-normal test reads the lowest vertex of a
+    # point's light). In the cow's renders such polygons came from light that only
+    # occluders wholly below the horizon used to hide. A light reaching 1e-6 above stays.
+    def vertical_light(top):
+        return torch.tensor([[[1.0, -1, -1], [1.0, 1, top], [1.0, 1, -1]], [[1.0, -1, -1], [1.0, -1, top], [1.0, 1, top]]],
+                            dtype=F64)
+
+    lp, e = run(vertical_light(1e-14), [0, 0], [0.0, 0.0, 0.0], UP)
+    assert len(lp) == 0 and float(e) == 0.0
+    lp, e = run(vertical_light(1e-6), [0, 0], [0.0, 0.0, 0.0], UP)
+    assert len(lp) >= 1 and 0.0 < float(e) < 1e-6
+    highest = torch.full((len(lp),), -1.0, dtype=F64).scatter_reduce(0, lp.polygon_index, lp.directions[:, 2], reduce="amax")
+    assert bool((highest > 1e-7).all())
+
+
+def test_gradcheck_occluder_across_the_horizon():
+    # An occluder that crosses the horizon, seen against a light that crosses it too.
+    verts = torch.tensor([[1.0, -1, -1], [1.0, 1, 1], [1.0, 1, -1], [1.0, -1, 1],
+                          [0.5, -0.3, -0.4], [0.6, 0.3, 0.45], [0.45, 0.35, -0.2]], dtype=F64, requires_grad=True)
+    faces = [[0, 1, 2], [0, 3, 1], [4, 5, 6]]
+    pts = torch.tensor([[0.0, 0.0, 0.0], [0.05, -0.1, 0.02]], dtype=F64, requires_grad=True)
+    nraw = torch.tensor([[0.15, 0.1, 1.0], [-0.1, 0.05, 1.0]], dtype=F64, requires_grad=True)
+    f = _scalar(faces, [0, 0, -1], [-1, -1])
+    assert torch.autograd.gradcheck(f, (verts, pts, nraw), eps=1e-6, atol=1e-6)
+
+
 def test_straight_edge_penumbra_closed_form():
     # Light [-1,1]^2 at z = 2 facing down; an occluding half-plane x < 0 at z = 1. From the
     # ground point (x, y), the visible light is x_l > -x: a rectangle in closed form.

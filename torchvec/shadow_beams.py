@@ -24,7 +24,9 @@ Beams (what the C++ stage does, details in ``csrc/core/shadow_beams.h``):
     over its bounding box, with a near plane at ``1e-4`` of the distance to the light's
     nearest vertex. The point's own face and every
     face whose plane passes through the point (seen edge-on, e.g. coplanar neighbours of the
-    own face) are left out; faces crossing the near plane are clipped in 3D into pieces.
+    own face) are left out, and so is every face wholly below the point's horizon (it
+    hides only light that the horizon clip drops); faces crossing the near plane are
+    clipped in 3D into pieces.
     Each front face of the beam's light has its own label; every other face (occluders,
     back faces of the light, other lights' faces) shares one occluder label.
 
@@ -118,6 +120,8 @@ _CONDITIONED_TOLERANCE = 100.0
 # across the planes only (_across_planes): rounding to 2^-30 of the window moves them along
 # the planes by ~1e-4 of it.
 _GRAZING_SINE = 1e-5
+# Vertices within this (sine of their elevation) of the horizon lie on it, up to rounding.
+_ON_HORIZON = 1e-12
 
 
 class ProvenanceMismatchWarning(RuntimeWarning):
@@ -474,6 +478,22 @@ def _across_planes(value, rows, vbeam, piece_dirs, win_dirs, tri, pts, t) -> tor
     return value + (projected - projected.detach())  # exactly value, with the projection's gradient
 
 
+def _rises_above_horizon(dirs, offsets, normals) -> torch.Tensor:
+    """bool ``[P]``: polygons (clipped to the horizon) with a vertex above it by more than
+    ``_ON_HORIZON`` of its length. The others lie on the horizon: no area, no light, and
+    their vertices would pass for the lowest of their point's light (the own-normal test
+    of ``torchvec.direct``). The engine makes them from light that only occluders below
+    the horizon used to hide, where an occluder's edge lies on the horizon (the edge
+    shared by the point's own face and a neighbour)."""
+    if dirs.shape[0] == 0:
+        return torch.zeros(offsets.shape[0] - 1, dtype=torch.bool)
+    side = (dirs.detach() * normals.detach()).sum(-1)
+    above = (side > _ON_HORIZON * torch.linalg.vector_norm(dirs.detach(), dim=-1)).to(torch.int64)
+    counts = offsets[1:] - offsets[:-1]
+    return torch.zeros(counts.shape[0], dtype=torch.int64).index_add(
+        0, torch.repeat_interleave(torch.arange(counts.shape[0]), counts), above) > 0
+
+
 def _clip_to_horizon(dirs, offsets, side):
     """Sutherland-Hodgman of ragged spherical polygons against ``side >= 0`` (``side`` linear
     in the direction): the crossing on the great arc a->b is ``(s_b a - s_a b) / (s_b - s_a)``,
@@ -592,7 +612,9 @@ def visible_light_polygons(triangles, emitter, points, normals, own_face, bvh=No
         :class:`LightPolygons` (float64). Only front faces of emitters (as seen from the point)
         give polygons; a face may give several convex pieces. Every polygon is clipped to
         its point's horizon (``normals . d >= 0``; the clip's own vertices lie on it up to
-        rounding), so integrators need not clip again (``torchvec.direct`` does not).
+        rounding), so integrators need not clip again (``torchvec.direct`` does not);
+        a polygon left lying on the horizon (no vertex above it by more than 1e-12 of its
+        length: no area) is dropped.
 
     Raises:
         TypeError: wrong tensor types or dtypes, ``bvh`` not a SceneBVH.
@@ -623,7 +645,7 @@ def visible_light_polygons(triangles, emitter, points, normals, own_face, bvh=No
     vpoint = torch.repeat_interleave(point, counts)
     dirs, offsets = _clip_to_horizon(dirs, offsets, (dirs * nrm[vpoint]).sum(-1))
     counts = offsets[1:] - offsets[:-1]
-    keep = counts >= 3
+    keep = (counts >= 3) & _rises_above_horizon(dirs, offsets, nrm[torch.repeat_interleave(point, counts)])
     face = t["face"]
     if not bool(keep.all()):
         vkeep = torch.repeat_interleave(keep, counts)

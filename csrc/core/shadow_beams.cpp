@@ -44,6 +44,9 @@ constexpr std::int64_t kMinParallelPoints = 256;
 constexpr std::int64_t kMinParallelBeams = 16;
 // Relative enlargement of the window (about its centroid) around the light's projection.
 constexpr double kWindowMargin = 1e-6;
+// A candidate face whose corners all lie below the shading point's horizon by more than
+// this (sine of the angle) is left out of the beam (below_horizon).
+constexpr double kBelowHorizon = 1e-7;
 
 inline double dot3(const double* a, const double* b) { return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]; }
 inline void sub3(const double* a, const double* b, double* out) {
@@ -121,6 +124,16 @@ int convex_hull(const std::vector<double>& xy, double* hull) {
   }
   for (std::size_t i = 0; i < k; ++i) hull[2 * i] = h[i].first, hull[2 * i + 1] = h[i].second;
   return int(k);
+}
+
+// Every corner direction d[j] (from the point) below the horizon of unit normal n, by more
+// than kBelowHorizon of its length: then so is every point of the face, and of its pieces.
+bool below_horizon(const double* n, const double (*d)[3]) {
+  for (int j = 0; j < 3; ++j) {
+    const double h = dot3(n, d[j]);
+    if (h >= 0.0 || h * h <= kBelowHorizon * kBelowHorizon * dot3(d[j], d[j])) return false;
+  }
+  return true;
 }
 
 // The engine rounds its window to fixed point; it needs every corner to turn strictly left.
@@ -769,6 +782,7 @@ bool run_beam_once(const ShadowInputs& in, const ShadowBeams& beams, std::int64_
   const double inv_hx = 1.0 / hx, inv_hy = 1.0 / hy;
   const double near = beams.near[bi];
   const std::int64_t own = in.own_face[s];
+  const double* normal = in.normals + 3 * s;
   const double* win = &beams.hull[2 * kMaxWindowHull * bi];
   const int k = int(beams.hull_size[bi]);
   BeamView view;
@@ -929,6 +943,12 @@ bool run_beam_once(const ShadowInputs& in, const ShadowBeams& beams, std::int64_
       inside += z[j] >= near;
     }
     if (inside == 0) continue;  // wholly nearer than the near plane (cheapest test first)
+    // Wholly below the point's horizon: it hides only light that the caller's horizon clip
+    // drops anyway (every ray that meets it points below). Left out, it cuts nothing: the
+    // point's own surface curving away under it made a third of the penumbra beams of the
+    // 512^2 cow partly lit. It is not a regular occluder of the beam, so an outline edge
+    // it shares is cut (occluder_outline.h); nor is it "missed".
+    if (below_horizon(normal, d)) continue;
     const int side = face_side(vf, p);
     if (side == 0) continue;
     if (cull(f, side)) continue;  // the far layer of a closed mesh the point is outside of

@@ -22,7 +22,9 @@
 //   2. shadow_beam_polygons: per beam, the candidate faces (BVH hits) minus the point's
 //      own face and minus faces whose plane passes through the point (seen edge-on: they
 //      cover no solid angle; this is what keeps coplanar neighbours of the own face from
-//      leaking or blocking), clipped in 3D to the near plane (a crossing face becomes 1 or
+//      leaking or blocking) and minus faces wholly below the point's horizon (every
+//      corner below it by more than kBelowHorizon: they hide only light that the caller's
+//      horizon clip drops), clipped in 3D to the near plane (a crossing face becomes 1 or
 //      2 "pieces"), projected with depth -1/z (affine in the image, smaller = nearer),
 //      dropped when they miss the window (separating axes). Each front face of the beam's
 //      light is a light piece; every other face occludes (back faces of the light and
