@@ -142,22 +142,29 @@ VERTICAL_LIGHT = torch.tensor([[[1.0, -1, -1], [1.0, 1, 1], [1.0, 1, -1]], [[1.0
                               dtype=F64)
 
 
-def test_occluders_below_the_horizon_are_left_out():
+@pytest.mark.parametrize("query_the_tree", [True, False])
+def test_occluders_below_the_horizon_are_left_out(monkeypatch, query_the_tree):
     # A box between the point and the part of the light below its horizon hides only light
     # that the horizon clip drops: its faces (every corner below the horizon) are left out
-    # of the beam, which is then lit with no cut. Raised across the horizon, it is traced.
+    # of the beam, by the scene BVH's query (the horizon is one of its planes) or, from a
+    # candidate list, when the beam's pieces are made. The light comes out as without the
+    # box. Raised across the horizon, the box is traced.
+    from torchvec import shadow_beams
     from torchvec.shadow_beams import beam_statistics
 
+    monkeypatch.setattr(shadow_beams, "_BEAMS_QUERY_THE_TREE", query_the_tree)
     tris = torch.cat([VERTICAL_LIGHT, box(0.4, 0.6, -0.5, 0.5, -0.8, -0.05)])
     emitter = torch.tensor([0, 0] + [-1] * 12)
-    _, e = run(tris, emitter, [0.0, 0.0, 0.0], UP)
+    lp, e = run(tris, emitter, [0.0, 0.0, 0.0], UP)
     assert abs(float(e) - _half_light_form_factor()) < 1e-12
-    pts, nrm = torch.zeros(1, 3, dtype=F64), torch.tensor([UP], dtype=F64)
-    stats = beam_statistics(tris, emitter, pts, nrm, torch.tensor([-1]))
-    assert stats["seconds"].numel() == 1
-    assert int(stats["candidates"][0]) > 2  # the box's faces meet the beam's frustum ...
-    assert int(stats["pieces"][0]) == 2  # ... but only the light's two faces are traced
-    assert int(stats["cuts"][0]) == 0 and int(stats["polygons"][0]) >= 1
+    alone, _ = run(VERTICAL_LIGHT, [0, 0], [0.0, 0.0, 0.0], UP)
+    assert torch.equal(lp.offsets, alone.offsets) and torch.equal(lp.directions, alone.directions)
+    if query_the_tree:
+        pts, nrm = torch.zeros(1, 3, dtype=F64), torch.tensor([UP], dtype=F64)
+        stats = beam_statistics(tris, emitter, pts, nrm, torch.tensor([-1]))
+        assert stats["seconds"].numel() == 1
+        assert int(stats["candidates"][0]) == 2 and int(stats["pieces"][0]) == 2  # the light's two faces
+        assert int(stats["cuts"][0]) == 0 and int(stats["polygons"][0]) >= 1
     raised = torch.cat([VERTICAL_LIGHT, box(0.4, 0.6, -0.5, 0.5, -0.8, 0.3)])
     _, e_raised = run(raised, emitter, [0.0, 0.0, 0.0], UP)
     assert float(e_raised) < _half_light_form_factor() - 1e-3

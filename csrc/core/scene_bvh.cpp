@@ -271,6 +271,14 @@ std::string make_frustum(const BeamBatch& beams, std::int64_t b, const double sc
       f.c[f.planes++] = -far - margin;
     }
   }
+  // The horizon, where a plane is left (a window of 62 corners with near and far has
+  // none: the query is then only looser).
+  if (beams.horizons && f.planes < kMaxPlanes) {
+    const double* n = beams.horizons + 3 * b;
+    if (!finite3(n)) return "horizons contains NaN or infinite values";
+    std::memcpy(f.n[f.planes], n, sizeof f.n[f.planes]);
+    f.c[f.planes++] = -margin;
+  }
   return std::string();
 }
 

@@ -52,6 +52,9 @@ struct BeamBatch {
   const double* axes = nullptr;     // [B][3] or nullptr: the unit direction from origin to window centroid
   const double* near = nullptr;     // [B] or nullptr: distance along the axis, 0 means none
   const double* far = nullptr;      // [B] or nullptr: distance along the axis, +inf means none
+  // [B][3] or nullptr: unit normals; the query then keeps only what reaches above the plane
+  // through the origin with that normal (to the margin): a shading point's horizon.
+  const double* horizons = nullptr;
   std::int64_t count = 0;           // B
   int k = 0;                        // corners per window, 3..kMaxWindowCorners
 };

@@ -695,6 +695,7 @@ bool count_now(LazyCount& c) {
   BeamScratch& ts = *c.ts;
   ts.near_faces.clear(), ts.ray_faces.clear();
   BeamBatch near_query = *c.frustum;
+  near_query.horizons = nullptr;  // the count follows the axis, which may dip below the horizon
   const double no_near = 0.0, reach = 2.0 * c.near;
   near_query.near = &no_near, near_query.far = &reach;
   if (!c.bvh->query_one(near_query, nullptr, ts.near_faces, ts.count_bvh, nullptr).empty()) {
@@ -847,6 +848,7 @@ bool run_beam_once(const ShadowInputs& in, const ShadowBeams& beams, std::int64_
   if (tracer.bvh) {
     for (int w = 0; w < k; ++w) window_corner(win[2 * w], win[2 * w + 1], corners + 3 * w);
     frustum.origins = p, frustum.axes = a, frustum.count = 1;
+    frustum.horizons = normal;  // what lies wholly below it is left out anyway (below_horizon)
   }
   // One scene BVH query of the beam (far: its far distance, near: 0 for none).
   auto query = [&](double query_near, double query_far, const BehindCull* behind, std::vector<std::int64_t>& out,
