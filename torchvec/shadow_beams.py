@@ -478,29 +478,27 @@ def _across_planes(value, rows, vbeam, piece_dirs, win_dirs, tri, pts, t) -> tor
     return value + (projected - projected.detach())  # exactly value, with the projection's gradient
 
 
-def _rises_above_horizon(dirs, offsets, normals) -> torch.Tensor:
-    """bool ``[P]``: polygons (clipped to the horizon) with a vertex above it by more than
-    ``_ON_HORIZON`` of its length. The others lie on the horizon: no area, no light, and
-    their vertices would pass for the lowest of their point's light (the own-normal test
-    of ``torchvec.direct``). The engine makes them from light that only occluders below
-    the horizon used to hide, where an occluder's edge lies on the horizon (the edge
-    shared by the point's own face and a neighbour)."""
-    if dirs.shape[0] == 0:
-        return torch.zeros(offsets.shape[0] - 1, dtype=torch.bool)
-    side = (dirs.detach() * normals.detach()).sum(-1)
-    above = (side > _ON_HORIZON * torch.linalg.vector_norm(dirs.detach(), dim=-1)).to(torch.int64)
-    counts = offsets[1:] - offsets[:-1]
-    return torch.zeros(counts.shape[0], dtype=torch.int64).index_add(
-        0, torch.repeat_interleave(torch.arange(counts.shape[0]), counts), above) > 0
+def _rises_above_horizon(side, offsets) -> torch.Tensor:
+    """bool ``[P]``: polygons (clipped to the horizon; ``side [V]`` = n . d of their near-unit
+    vertex directions) with a vertex above the horizon by more than ``_ON_HORIZON``. The
+    others lie on the horizon: no area, no light, and their vertices would pass for the
+    lowest of their point's light (the own-normal test of ``torchvec.direct``). The engine
+    makes them from light that only occluders below the horizon used to hide, where an
+    occluder's edge lies on the horizon (the edge shared by the point's own face and a
+    neighbour)."""
+    above = torch.cat([side.new_zeros(1, dtype=torch.int64), torch.cumsum((side > _ON_HORIZON).to(torch.int64), 0)])
+    return above[offsets[1:]] > above[offsets[:-1]]
 
 
 def _clip_to_horizon(dirs, offsets, side):
     """Sutherland-Hodgman of ragged spherical polygons against ``side >= 0`` (``side`` linear
     in the direction): the crossing on the great arc a->b is ``(s_b a - s_a b) / (s_b - s_a)``,
-    exact whatever the vertex lengths. Same algorithm as torchvec.shading.polygon_irradiance."""
+    exact whatever the vertex lengths. Same algorithm as torchvec.shading.polygon_irradiance.
+    Returns the clipped directions and offsets, and ``side`` of the vertices kept (0 at the
+    crossings)."""
     n = dirs.shape[0]
     if n == 0 or not bool((side < 0).any()):
-        return dirs, offsets
+        return dirs, offsets, side
     counts = offsets[1:] - offsets[:-1]
     nxt = torch.arange(1, n + 1)
     nxt[offsets[1:] - 1] = offsets[:-1]
@@ -517,8 +515,9 @@ def _clip_to_horizon(dirs, offsets, side):
     hit = (zb * ca - za * cb) / (zb - za)
     slots = torch.cat([pos[keep], pos[cut] + inside[cut].long()])
     out = dirs.new_zeros((keep.shape[0] + cut.shape[0], 3)).index_copy(0, slots, torch.cat([dirs[keep], hit]))
+    side_out = side.new_zeros(out.shape[0]).index_copy_(0, pos[keep], side[keep])
     del counts
-    return out, torch.cat([end.new_zeros(1), end])[offsets]
+    return out, torch.cat([end.new_zeros(1), end])[offsets], side_out
 
 
 @torch.library.register_fake("torchvec::shadow_beam_setup")
@@ -643,9 +642,9 @@ def visible_light_polygons(triangles, emitter, points, normals, own_face, bvh=No
     counts = offsets[1:] - offsets[:-1]
     point = t["point"][t["pbeam"]]
     vpoint = torch.repeat_interleave(point, counts)
-    dirs, offsets = _clip_to_horizon(dirs, offsets, (dirs * nrm[vpoint]).sum(-1))
+    dirs, offsets, side = _clip_to_horizon(dirs, offsets, (dirs * nrm[vpoint]).sum(-1))  # differentiable: the crossings
     counts = offsets[1:] - offsets[:-1]
-    keep = (counts >= 3) & _rises_above_horizon(dirs, offsets, nrm[torch.repeat_interleave(point, counts)])
+    keep = (counts >= 3) & _rises_above_horizon(side.detach(), offsets)
     face = t["face"]
     if not bool(keep.all()):
         vkeep = torch.repeat_interleave(keep, counts)
