@@ -201,6 +201,24 @@ def test_gradcheck_occluder_across_the_horizon():
     assert torch.autograd.gradcheck(f, (verts, pts, nraw), eps=1e-6, atol=1e-6)
 
 
+def test_directions_are_unit_where_the_horizon_clips():
+    # The clip's crossings are normalised where they are made; the vertices it keeps are
+    # unit already (no pass over all directions at the end).
+    n = np.array([0.3, -0.1, 0.9]) / np.linalg.norm([0.3, -0.1, 0.9])
+    lp, _ = run(VERTICAL_LIGHT, [0, 0], [[0.0, 0.0, 0.0], [0.1, 0.2, 0.05]], n.tolist())
+    assert len(lp) >= 2
+    torch.testing.assert_close(lp.directions.norm(dim=1), torch.ones(lp.directions.shape[0], dtype=F64),
+                               rtol=0, atol=1e-15)
+
+
+def test_unit_rows_first_and_second_derivatives():
+    from torchvec.shadow_beams import _unit
+
+    d = torch.tensor([[1.0, 2.0, -0.5], [1e-3, 0.0, 2e-3], [-3.0, 0.2, 0.1]], dtype=F64, requires_grad=True)
+    assert torch.autograd.gradcheck(_unit, (d,))
+    assert torch.autograd.gradgradcheck(_unit, (d,))
+
+
 def test_straight_edge_penumbra_closed_form():
     # Light [-1,1]^2 at z = 2 facing down; an occluding half-plane x < 0 at z = 1. From the
     # ground point (x, y), the visible light is x_l > -x: a rectangle in closed form.

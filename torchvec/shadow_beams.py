@@ -325,7 +325,30 @@ def _plane_normals(typ, a, b, vbeam, piece_dirs, win_dirs, tri, pts, t) -> torch
 
 
 def _unit(d: torch.Tensor) -> torch.Tensor:
+    """Rows of ``d`` over their lengths."""
+    if d.requires_grad and torch.is_grad_enabled():
+        return _UnitRows.apply(d)
     return d / torch.linalg.vector_norm(d, dim=-1, keepdim=True).clamp_min(1e-300)
+
+
+class _UnitRows(torch.autograd.Function):
+    """``d / |d|`` per row with its backward in one expression, ``(g - y (y . g)) / |d|``:
+    autograd's own (the division's two sides, the norm's, the clamp's) took a quarter of a
+    512^2 render's backward pass over the light polygons' millions of directions. The
+    backward is made of differentiable ops on the saved input and output, so second
+    derivatives work too."""
+
+    @staticmethod
+    def forward(ctx, d):
+        y = d / torch.linalg.vector_norm(d, dim=-1, keepdim=True).clamp_min(1e-300)
+        ctx.save_for_backward(d, y)
+        return y
+
+    @staticmethod
+    def backward(ctx, g):
+        d, y = ctx.saved_tensors
+        length = (d * y).sum(-1, keepdim=True).clamp_min(1e-300)
+        return (g - y * (y * g).sum(-1, keepdim=True)) / length
 
 
 class _ShadowDirections(torch.autograd.Function):
@@ -493,9 +516,9 @@ def _rises_above_horizon(side, offsets) -> torch.Tensor:
 def _clip_to_horizon(dirs, offsets, side):
     """Sutherland-Hodgman of ragged spherical polygons against ``side >= 0`` (``side`` linear
     in the direction): the crossing on the great arc a->b is ``(s_b a - s_a b) / (s_b - s_a)``,
-    exact whatever the vertex lengths. Same algorithm as torchvec.shading.polygon_irradiance.
-    Returns the clipped directions and offsets, and ``side`` of the vertices kept (0 at the
-    crossings)."""
+    exact whatever the vertex lengths, and normalised here. Same algorithm as
+    torchvec.shading.polygon_irradiance. Returns the clipped directions and offsets, and
+    ``side`` of the vertices kept (0 at the crossings)."""
     n = dirs.shape[0]
     if n == 0 or not bool((side < 0).any()):
         return dirs, offsets, side
@@ -512,7 +535,7 @@ def _clip_to_horizon(dirs, offsets, side):
     cut = crosses.nonzero().squeeze(1)
     ca, cb = dirs[cut], dirs[nxt[cut]]
     za, zb = sa[cut].unsqueeze(1), sb[cut].unsqueeze(1)
-    hit = (zb * ca - za * cb) / (zb - za)
+    hit = _unit((zb * ca - za * cb) / (zb - za))  # the vertices kept are unit already
     slots = torch.cat([pos[keep], pos[cut] + inside[cut].long()])
     out = dirs.new_zeros((keep.shape[0] + cut.shape[0], 3)).index_copy(0, slots, torch.cat([dirs[keep], hit]))
     side_out = side.new_zeros(out.shape[0]).index_copy_(0, pos[keep], side[keep])
@@ -651,7 +674,7 @@ def visible_light_polygons(triangles, emitter, points, normals, own_face, bvh=No
         dirs = dirs[vkeep]
         counts, point, face = counts[keep], point[keep], face[keep]
         offsets = torch.cat([torch.zeros(1, dtype=torch.int64), torch.cumsum(counts, 0)])
-    return LightPolygons(_unit(dirs), offsets, point, face, emitter[face])
+    return LightPolygons(dirs, offsets, point, face, emitter[face])  # unit: _directions' and the clip's
 
 
 def _optional_tables(tri_d, bvh, closed, neighbors, interior_boxes):
