@@ -79,3 +79,27 @@ def test_gradcheck_through_directions_and_normals():
         return _own_normal_irradiance(loc[:, 2].detach(), lp, vpoint, vector, emitted, frame, nrm, torch.zeros(2, dtype=torch.int64), fallback)
 
     assert torch.autograd.gradcheck(f, (local, normals))
+
+
+def test_own_normal_needs_the_light_clear_of_the_horizon():
+    # A member whose normal is its group's (tilt 0: a coplanar face) while the group's light
+    # touches the horizon (lowest vertex ~0, here +1e-17 after rounding): any tilt would put
+    # light below the member's horizon, so it takes the group's value (the fallback) and its
+    # gradient, whatever the rounding. With the light clear of the horizon it takes its own.
+    from types import SimpleNamespace
+
+    frame = torch.eye(3, dtype=torch.float64).unsqueeze(0)  # rows T1, T2, N of the one group
+    light = SimpleNamespace(point=torch.tensor([0]))
+    vert_point = torch.zeros(3, dtype=torch.int64)
+    vector = torch.tensor([[0.1, -0.2, 0.5]], dtype=torch.float64)
+    emitted = torch.ones(1, 3, dtype=torch.float64)
+    normal = torch.tensor([[0.0, 0.0, 1.0]], dtype=torch.float64)
+    fallback = torch.full((1, 3), 7.0, dtype=torch.float64)
+    for lowest in (0.0, 1e-17, -1e-17):
+        elevation = torch.tensor([lowest, 0.5, 0.3], dtype=torch.float64)
+        out = _own_normal_irradiance(elevation, light, vert_point, vector, emitted, frame, normal, torch.tensor([0]),
+                                     fallback)
+        assert torch.equal(out, fallback), lowest
+    elevation = torch.tensor([0.2, 0.5, 0.3], dtype=torch.float64)
+    out = _own_normal_irradiance(elevation, light, vert_point, vector, emitted, frame, normal, torch.tensor([0]), fallback)
+    torch.testing.assert_close(out, torch.full((1, 3), 0.5, dtype=torch.float64))

@@ -310,6 +310,10 @@ def shade_members(
     return out
 
 
+# How far (sine) every light vertex must rise above a member's horizon for its own normal.
+_OWN_NORMAL_MARGIN = 1e-12
+
+
 def _own_normal_irradiance(elevation, light, vert_point, vector, emitted, frame, normals, group, fallback):
     """Irradiance ``[M, 3]`` of members with unit normals ``normals [M, 3]`` (world) from
     their groups' light polygons (``elevation``: sine of each light vertex's elevation over
@@ -325,7 +329,13 @@ def _own_normal_irradiance(elevation, light, vert_point, vector, emitted, frame,
     lowest = torch.ones(num_groups, dtype=torch.float64).scatter_reduce(
         0, vert_point, elevation, reduce="amin")
     tilt_sin = (1.0 - n_local[:, 2].detach().clamp(-1.0, 1.0) ** 2).clamp_min(0.0).sqrt()
-    above = (n_local[:, 2].detach() > 0.0) & (tilt_sin <= lowest[group])
+    # Strictly below, by a margin: where the light touches the horizon (lowest ~ 0, a few
+    # 1e-17 either side after rounding) and the member's normal is the group's (tilt 0, a
+    # coplanar face), any tilt at all puts light below the member's horizon, so the
+    # fallback is what the image does around there and its gradient is the one to take.
+    # Without the margin, rounding picked either, with different gradients (the
+    # subdivided cow, 4 coplanar faces per original face: ~1000 of 37k entries).
+    above = (n_local[:, 2].detach() > 0.0) & (tilt_sin < lowest[group] - _OWN_NORMAL_MARGIN)
     own = torch.einsum("mi,mic->mc", n_local, per_group[group])
     return torch.where(above.unsqueeze(1), own, fallback)
 
