@@ -112,34 +112,34 @@ def test_light_below_horizon_gives_nothing():
     assert len(lp) == 0
 
 
-def test_light_partly_below_horizon():
-    # Vertical light x = 1 facing -x, z in [-1, 1]: the half above z = 0 counts.
-    v = torch.tensor([[[1.0, -1, -1], [1.0, 1, 1], [1.0, 1, -1]], [[1.0, -1, -1], [1.0, -1, 1], [1.0, 1, 1]]], dtype=F64)
-    _, e = run(v, [0, 0], [0.0, 0.0, 0.0], UP)
-    # Perpendicular rectangle x = c, |y| <= b, 0 <= z <= a (Howell): 2 F(c, b, a).
-    c, b, a = 1.0, 1.0, 1.0
-    xx, yy = a / b, c / b
-    r = math.sqrt(xx * xx + yy * yy)
-    f = (math.atan(1 / yy) - yy / r * math.atan(1 / r)) / (2 * math.pi)
-    assert abs(float(e) - 2 * f) < 1e-12
-    # Tilted normal: compare with a ray-cast quadrature (independent).
-    n = np.array([0.6, 0.0, 0.8])
-    _, e2 = run(v, [0, 0], [0.0, 0.0, 0.0], n.tolist())
-    ref = raycast_form_factor(v.numpy(), [0, 1], np.zeros(3), n, n=300)
-    assert abs(float(e2) - ref) < 2e-4
+def vertical_light(top=1.0):
+    """Two faces of the light x = 1, |y| <= 1, -1 <= z <= top, facing -x."""
+    return torch.tensor([[[1.0, -1, -1], [1.0, 1, top], [1.0, 1, -1]], [[1.0, -1, -1], [1.0, -1, top], [1.0, 1, top]]],
+                        dtype=F64)
+
+
+VERTICAL_LIGHT = vertical_light()
 
 
 def _half_light_form_factor():
-    """Form factor of the vertical light x = 1, |y|, |z| <= 1 from the origin under UP
-    (the half z >= 0 counts): perpendicular rectangle, Howell's 2 F(c, b, a)."""
+    """Form factor of VERTICAL_LIGHT from the origin under UP (the half z >= 0 counts):
+    perpendicular rectangle x = c, |y| <= b, 0 <= z <= a, Howell's 2 F(c, b, a)."""
     c, b, a = 1.0, 1.0, 1.0
     xx, yy = a / b, c / b
     r = math.sqrt(xx * xx + yy * yy)
     return 2 * (math.atan(1 / yy) - yy / r * math.atan(1 / r)) / (2 * math.pi)
 
 
-VERTICAL_LIGHT = torch.tensor([[[1.0, -1, -1], [1.0, 1, 1], [1.0, 1, -1]], [[1.0, -1, -1], [1.0, -1, 1], [1.0, 1, 1]]],
-                              dtype=F64)
+def test_light_partly_below_horizon():
+    # Vertical light x = 1 facing -x, z in [-1, 1]: the half above z = 0 counts.
+    v = VERTICAL_LIGHT
+    _, e = run(v, [0, 0], [0.0, 0.0, 0.0], UP)
+    assert abs(float(e) - _half_light_form_factor()) < 1e-12
+    # Tilted normal: compare with a ray-cast quadrature (independent).
+    n = np.array([0.6, 0.0, 0.8])
+    _, e2 = run(v, [0, 0], [0.0, 0.0, 0.0], n.tolist())
+    ref = raycast_form_factor(v.numpy(), [0, 1], np.zeros(3), n, n=300)
+    assert abs(float(e2) - ref) < 2e-4
 
 
 @pytest.mark.parametrize("query_the_tree", [True, False])
@@ -178,10 +178,6 @@ def test_light_polygons_on_the_horizon_are_dropped():
     # above the horizon (torchvec.direct's own-normal test reads the lowest vertex of a
     # point's light). In the cow's renders such polygons came from light that only
     # occluders wholly below the horizon used to hide. A light reaching 1e-6 above stays.
-    def vertical_light(top):
-        return torch.tensor([[[1.0, -1, -1], [1.0, 1, top], [1.0, 1, -1]], [[1.0, -1, -1], [1.0, -1, top], [1.0, 1, top]]],
-                            dtype=F64)
-
     lp, e = run(vertical_light(1e-14), [0, 0], [0.0, 0.0, 0.0], UP)
     assert len(lp) == 0 and float(e) == 0.0
     lp, e = run(vertical_light(1e-6), [0, 0], [0.0, 0.0, 0.0], UP)

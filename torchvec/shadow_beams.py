@@ -522,7 +522,6 @@ def _clip_to_horizon(dirs, offsets, side):
     n = dirs.shape[0]
     if n == 0 or not bool((side < 0).any()):
         return dirs, offsets, side
-    counts = offsets[1:] - offsets[:-1]
     nxt = torch.arange(1, n + 1)
     nxt[offsets[1:] - 1] = offsets[:-1]
     sa, sb = side, side[nxt]
@@ -539,7 +538,6 @@ def _clip_to_horizon(dirs, offsets, side):
     slots = torch.cat([pos[keep], pos[cut] + inside[cut].long()])
     out = dirs.new_zeros((keep.shape[0] + cut.shape[0], 3)).index_copy(0, slots, torch.cat([dirs[keep], hit]))
     side_out = side.new_zeros(out.shape[0]).index_copy_(0, pos[keep], side[keep])
-    del counts
     return out, torch.cat([end.new_zeros(1), end])[offsets], side_out
 
 
