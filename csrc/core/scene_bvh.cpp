@@ -181,6 +181,11 @@ struct Frustum {
   double n[kMaxPlanes][3];
   double c[kMaxPlanes];
   int planes = 0;
+  // With a far plane, the box (relative to o, grown by the margin) around the corners of
+  // the truncated pyramid: the planes alone pass boxes that lie beside a long, thin
+  // frustum near its edges (each plane passes them, no single one culls them).
+  bool bounded = false;
+  double lo[3], hi[3];
 };
 
 inline void sub3(const double* a, const double* b, double* out) {
@@ -194,6 +199,27 @@ inline void cross3(const double* a, const double* b, double* out) {
 }
 inline bool finite3(const double* a) { return std::isfinite(a[0]) && std::isfinite(a[1]) && std::isfinite(a[2]); }
 
+// The box of the frustum's corners: where the rays through the window corners (rel,
+// relative to the origin) meet the near and far planes along the unit axis a (at near = 0
+// the origin itself), grown by the margin. Left unbounded when a corner's ray
+// does not go forward along a (then the side planes alone bound the frustum).
+void bound_frustum(const double (*rel)[3], int k, const double* a, double near, double far, double margin, Frustum& f) {
+  double lo[3], hi[3];
+  for (int q = 0; q < 3; ++q) lo[q] = std::numeric_limits<double>::infinity(), hi[q] = -lo[q];
+  for (int i = 0; i < k; ++i) {
+    const double depth = dot3(a, rel[i]);
+    if (!(depth > 0.0)) return;
+    const double s_near = near / depth, s_far = far / depth;
+    for (int q = 0; q < 3; ++q) {
+      const double x0 = rel[i][q] * s_near, x1 = rel[i][q] * s_far;
+      lo[q] = std::min(lo[q], std::min(x0, x1));
+      hi[q] = std::max(hi[q], std::max(x0, x1));
+    }
+  }
+  for (int q = 0; q < 3; ++q) f.lo[q] = lo[q] - margin, f.hi[q] = hi[q] + margin;
+  f.bounded = true;
+}
+
 // Builds beam b's frustum; returns an error message, empty when the beam is valid.
 std::string make_frustum(const BeamBatch& beams, std::int64_t b, const double scene_center[3],
                          double scene_radius, Frustum& f) {
@@ -204,6 +230,7 @@ std::string make_frustum(const BeamBatch& beams, std::int64_t b, const double sc
   for (int i = 0; i < k; ++i)
     if (!finite3(w + 3 * i)) return "windows contains NaN or infinite values";
   std::memcpy(f.o, o, sizeof f.o);
+  f.bounded = false;
   double rel[kMaxWindowCorners][3];
   for (int i = 0; i < k; ++i) sub3(w + 3 * i, o, rel[i]);
 
@@ -269,6 +296,7 @@ std::string make_frustum(const BeamBatch& beams, std::int64_t b, const double sc
     if (has_far) {
       for (int q = 0; q < 3; ++q) f.n[f.planes][q] = -a[q];
       f.c[f.planes++] = -far - margin;
+      bound_frustum(rel, k, a, near, far, margin, f);
     }
   }
   // The horizon, where a plane is left (a window of 62 corners with near and far has
@@ -288,6 +316,9 @@ inline bool box_test(const SceneBvhNode& node, const Frustum& f, std::uint64_t& 
   double lo[3], hi[3];
   sub3(node.lo, f.o, lo);
   sub3(node.hi, f.o, hi);
+  if (f.bounded && (lo[0] > f.hi[0] || lo[1] > f.hi[1] || lo[2] > f.hi[2] || hi[0] < f.lo[0] || hi[1] < f.lo[1] ||
+                    hi[2] < f.lo[2]))
+    return false;
   std::uint64_t m = mask;
   while (m) {
     const int i = __builtin_ctzll(m);
