@@ -355,3 +355,21 @@ def test_grazing_crossing_keeps_its_value_and_moves_across_its_planes():
     (expected,) = torch.autograd.grad((projected * w).sum(), d)
     torch.testing.assert_close(g, expected, rtol=1e-12, atol=1e-15)
     assert float(g.abs().max()) > 1e-3
+
+
+def test_outline_of_a_sheet_just_above_the_points():
+    # A bumpy sheet 0.12 above the ground under a light 3 up: the sheet's faces in a
+    # beam project 2 to 8 times the light's window. The engine's guard box holds them, so
+    # they are regular occluders, cut along their outline (with a [-2, 2]^2 guard box
+    # every one was cut out whole: no cuts at all), and the light is the same.
+    tris = torch.cat([quad(-1, 1, -1, 1, 3.0), terrain(-0.6, 0.6, -0.6, 0.6, 0.12, 8, seed=3, amplitude=0.01)])
+    emitter = torch.tensor([0, 0] + [-1] * (tris.shape[0] - 2))
+    rng = np.random.default_rng(4)
+    pts = np.c_[rng.uniform(-0.9, 0.9, (200, 2)), np.zeros(200)]
+    bvh, nb = SceneBVH(tris), face_neighbors(tris)
+    full, nrm = _light(tris, emitter, pts, UP, None, bvh=bvh)
+    outline, _ = _light(tris, emitter, pts, UP, None, bvh=bvh, neighbors=nb)
+    assert torch.allclose(outline, full, rtol=0, atol=1e-11), (outline - full).abs().max()
+    assert float((full == 0).sum()) >= 20 and float(((full > 1e-4) & (full < full.max() - 1e-4)).sum()) >= 50
+    stats = shadow_beams.beam_statistics(tris, emitter, torch.tensor(pts), nrm, torch.full((200,), -1), neighbors=nb)
+    assert float(stats["cuts"].sum()) > 100

@@ -9,11 +9,16 @@ namespace tv {
 
 namespace {
 
+// A bound on the rounding of the double cross product below: differences are at most
+// D = 2 kGuardUnits = 2^34, so each product (<= D^2) is within D^2 2^-53 of exact and
+// the difference (<= 2 D^2) rounds by at most as much again.
+constexpr double kOnLineSlack = 4.0 * (2.0 * kGuardUnits) * (2.0 * kGuardUnits) * 0x1p-53;
+
 // Whether fixed-point p lies exactly on the line a -> b. A double evaluation decides
-// most cases: coordinates are at most 2^31, so each product is within 2^11 of exact.
+// most cases (beyond kOnLineSlack it cannot be zero); orient decides the rest.
 bool on_line(const Point& a, const Point& b, const Point& p) {
   const double d = double(b.x - a.x) * double(p.y - a.y) - double(b.y - a.y) * double(p.x - a.x);
-  if (std::fabs(d) > 8192.0) return false;
+  if (std::fabs(d) > kOnLineSlack) return false;
   return orient(a, b, p) == 0;
 }
 

@@ -6,8 +6,8 @@
 // Shewchuk's orient2d.
 //
 // Why 2^30 and not the paper's 2^20: coordinates inside the engine are bounded by the
-// guard box [-2, 2]^2, i.e. |x| <= 2^31. Differences are then <= 2^32, cross products
-// <= 2^65 and the numerator of an edge crossing <= 2^32 * 2^65 = 2^97: all exact in
+// guard box [-8, 8]^2, i.e. |x| <= 2^33. Differences are then <= 2^34, cross products
+// <= 2^69 and the numerator of an edge crossing <= 2^34 * 2^69 = 2^103: all exact in
 // __int128. So a 1000x finer grid costs nothing and makes every rounding artefact
 // (hull fall-backs, T-junction slivers) a million times smaller in area.
 #pragma once
@@ -24,8 +24,15 @@ constexpr int kFractionBits = 30;
 constexpr double kScale = double(i64(1) << kFractionBits);
 constexpr double kInvScale = 1.0 / kScale;
 // Input geometry is first clipped in double to this box (in window units), so that
-// every integer in the exact stages is bounded by kGuard * kScale = 2^31.
-constexpr double kGuard = 2.0;
+// every integer in the exact stages is bounded by kGuard * kScale = 2^33. Wide rather
+// than tight: a shadow beam's occluder with a corner outside it cannot be a regular
+// occluder (occluder_outline.h) and is cut out instead, and faces near the shading point
+// project far past the light's window. With [-2, 2]^2 that was 0.63 cut-outs per beam of
+// a 256^2 cow render; 79% of those faces reach no farther than 8 (98% no farther than
+// 64, which bought nothing more: callgrind counts the same instructions).
+constexpr double kGuard = 8.0;
+// The largest |x| of a fixed-point coordinate inside the guard box.
+constexpr double kGuardUnits = kGuard * kScale;
 
 struct Point {
   i64 x, y;

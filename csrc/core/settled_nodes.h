@@ -14,7 +14,7 @@
 //  - the point sees all of them from one side, at least kFacingMargin (an angle) from
 //    edge-on (a cone holding their normals and a box holding their corners);
 //  - they lie wholly beyond the near plane (whole faces, not clipped);
-//  - their projections lie within the engine's guard box;
+//  - their projections lie within [-2, 2]^2 (kSettleBox, inside the engine's guard box);
 //  - their projections keep an inradius of at least kMinInradiusUnits fixed-point units,
 //    so rounding can neither flatten them nor flip their winding;
 //  - none emits light, and every face of the subtree has three edge neighbours.
