@@ -9,7 +9,7 @@ import trimesh
 
 from test_shadow_beams import UP, box, irradiance, quad
 from torchvec import SceneBVH
-from torchvec.closed_meshes import closed_surface_ids
+from torchvec.closed_meshes import closed_surface_ids, interior_boxes
 from torchvec.mesh_adjacency import face_neighbors, weld_corners
 from torchvec.scene_bvh import FrustumHits
 from torchvec import shadow_beams
@@ -373,3 +373,56 @@ def test_outline_of_a_sheet_just_above_the_points():
     assert float((full == 0).sum()) >= 20 and float(((full > 1e-4) & (full < full.max() - 1e-4)).sum()) >= 50
     stats = shadow_beams.beam_statistics(tris, emitter, torch.tensor(pts), nrm, torch.full((200,), -1), neighbors=nb)
     assert float(stats["cuts"].sum()) > 100
+
+
+def _tilted_points_on(tris, faces, rng, tilt):
+    """Points on `faces` with their normals tilted by `tilt` radians from the face normal
+    (as smooth shading normals are): rays above the horizon may leave through the face."""
+    t = tris[faces].numpy()
+    pts = np.einsum("nk,nkc->nc", rng.dirichlet([1.0, 1.0, 1.0], len(faces)), t)
+    n = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    side = rng.standard_normal(n.shape)
+    side -= (side * n).sum(1, keepdims=True) * n
+    side /= np.linalg.norm(side, axis=1, keepdims=True)
+    return pts, np.cos(tilt) * n + np.sin(tilt) * side
+
+
+def test_interior_boxes_prove_no_fold_through_the_points_own_face():
+    # Points on a closed ball with tilted normals: a ray above the horizon may enter the
+    # ball through the point's own face (no occluder of the beam) and be blocked only by
+    # the far side, whose edges there are the outline. Interior boxes passed by such rays
+    # took those edges for folds and left them uncut: 21 of these 300 beams were lit up to
+    # 3e-3 (form factor) too much before.
+    tris = torch.cat([quad(-1, 1, -1, 1, 3.0), sphere([0, 0, 1.0], 0.8, 3)])
+    emitter = torch.tensor([0, 0] + [-1] * (tris.shape[0] - 2))
+    closed = closed_surface_ids(tris, torch.tensor([0, 2, tris.shape[0]]))
+    boxes = interior_boxes(tris, closed)
+    assert boxes.shape[0] > 0
+    rng = np.random.default_rng(1)
+    faces = torch.tensor(rng.integers(2, tris.shape[0], 300))
+    pts, nrm = _tilted_points_on(tris, faces, rng, 0.4)
+    bvh = SceneBVH(tris)
+    full, _ = _light(tris, emitter, pts, nrm, faces, bvh=bvh)
+    outline, _ = _light(tris, emitter, pts, nrm, faces, bvh=bvh, closed=closed, neighbors=face_neighbors(tris),
+                        interior_boxes=boxes)
+    assert torch.allclose(outline, full, rtol=0, atol=1e-11), (outline - full).abs().max()
+    assert float((full == 0).sum()) >= 50 and float((full > 0).sum()) >= 50
+
+
+def test_outline_from_tilted_points_on_the_benchmark_cow(tmp_path):
+    # The same on the cow, where the settled subtrees take part: a subtree is settled only
+    # where its faces and their neighbours lie above the point's horizon (a neighbour below
+    # it is no candidate, so the outline along its far edges would go uncut).
+    from torchvec.shadow_beams import visible_light_polygons as vlp  # noqa: F401 (the path under test)
+
+    table, _, _ = cow_ground_points(tmp_path, 0, count=1)
+    rng = np.random.default_rng(3)
+    cow_faces = (table.object_index == 0).nonzero().flatten()
+    faces = cow_faces[torch.tensor(rng.integers(0, cow_faces.numel(), 400))]
+    pts, nrm = _tilted_points_on(table.triangles, faces, rng, 0.3)
+    bvh = SceneBVH(table.triangles)
+    full, _ = _light(table.triangles, table.emitter, pts, nrm, faces, bvh=bvh, subtract=False)
+    outline, _ = _light(table.triangles, table.emitter, pts, nrm, faces, bvh=bvh, closed=table.closed,
+                        neighbors=table.neighbors, interior_boxes=table.interior)
+    assert torch.allclose(outline, full, rtol=0, atol=1e-9), (outline - full).abs().max()

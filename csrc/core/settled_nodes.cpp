@@ -26,12 +26,6 @@ constexpr double kRelativeSlack = 1e-9;
 // Angular slack (fixed-point units) of the point test's ray: a cover triangle's rounded
 // corners lie within a unit of the face's projection.
 constexpr double kRaySlackUnits = 4.0;
-// Rings whose projection reaches past this box (window units) are not settled. Narrower
-// than the engine's guard box: with rings out to the guard (8) allowed, 7 of the 231k
-// beams of a 256^2 cow render changed by up to 2e-5 in irradiance against the full
-// engine (subtract=False), which the [-2, 2]^2 box, verified before the guard grew, does
-// not show. Not understood yet; settling only saves time, so the narrower box stays.
-constexpr double kSettleBox = 2.0;
 // Leaves of more faces are not settled (the scene BVH makes leaves of at most 8).
 constexpr int kMaxLeafFaces = 16;
 
@@ -240,13 +234,14 @@ int SettledNodes::side(std::int32_t node, const BeamView& b, double& min_cos) co
 bool SettledNodes::settles(std::int32_t node, const BeamView& b, double min_cos) const {
   const Info& in = info_[std::size_t(node)];
   const double reach = ring_reach(in, b.p);
-  const double guard = kSettleBox * (1.0 - kRelativeSlack);
+  const double guard = kGuard * (1.0 - kRelativeSlack);
   // The projection of a box wholly in front of the point lies in the hull of its corners'.
   for (int c = 0; c < 8; ++c) {
     double x[3], d[3], px, py, w;
     box_corner(in.lo, in.hi, c, x);
     sub3(x, b.p, d);
     if (!(dot3(b.a, d) > b.near + kRelativeSlack * reach)) return false;
+    if (b.horizon && !(dot3(b.horizon, d) > kRelativeSlack * reach)) return false;
     project_point(b, d, px, py, w);
     if (!(std::fabs(px) < guard && std::fabs(py) < guard)) return false;
   }

@@ -13,8 +13,10 @@
 // subtree and every edge neighbour of those faces (the node's "ring"):
 //  - the point sees all of them from one side, at least kFacingMargin (an angle) from
 //    edge-on (a cone holding their normals and a box holding their corners);
-//  - they lie wholly beyond the near plane (whole faces, not clipped);
-//  - their projections lie within [-2, 2]^2 (kSettleBox, inside the engine's guard box);
+//  - they lie wholly beyond the near plane (whole faces, not clipped) and wholly above
+//    the point's horizon (a face below it is no candidate of the beam, shadow_beams.cpp's
+//    below_horizon, so the union's outline along its far edges would never be cut);
+//  - their projections lie within the engine's guard box;
 //  - their projections keep an inradius of at least kMinInradiusUnits fixed-point units,
 //    so rounding can neither flatten them nor flip their winding;
 //  - none emits light, and every face of the subtree has three edge neighbours.
@@ -49,6 +51,7 @@ struct BeamView {
   const double* a = nullptr;
   double cx = 0.0, cy = 0.0, hx = 1.0, hy = 1.0, inv_hx = 1.0, inv_hy = 1.0;
   double near = 0.0;
+  const double* horizon = nullptr;  // the point's unit normal, or nullptr: no horizon
 };
 
 // The projection of a point d relative to the beam's point: engine x, y, and the

@@ -790,6 +790,7 @@ bool run_beam_once(const ShadowInputs& in, const ShadowBeams& beams, std::int64_
   view.p = p, view.u = u, view.v = v, view.a = a;
   view.cx = cx, view.cy = cy, view.hx = hx, view.hy = hy, view.inv_hx = inv_hx, view.inv_hy = inv_hy;
   view.near = near;
+  view.horizon = normal;
   const bool settling = settle && tracer.settled && subtract && in.neighbors && planes.planar[std::size_t(l)];
   ts.taken.clear(), ts.taken_side.clear(), ts.settled.clear();
 
@@ -1109,10 +1110,19 @@ bool run_beam_once(const ShadowInputs& in, const ShadowBeams& beams, std::int64_
       // piece it would split is lit, and the point test tells inside from outside the
       // same without it. (Under the spot cow: 28% of a partly lit beam's cuts, 90% of a
       // wholly shadowed one's.)
+      // The proof needs every such ray to have met an occluder of the beam before the
+      // box: to have entered the box's surface through a face seen from the front. From a
+      // point on a closed surface a ray may enter it at once, through the own face (no
+      // occluder of the beam), and be blocked only by the far side, whose edges there are
+      // the outline. Leaving the rays that cross the own face's plane out was not enough
+      // (the cow's tilted-normal test still lit 2 of 400 points by 7e-7), so points on a
+      // closed surface make no such proof: 21 of 300 beams from a ball were lit by up to
+      // 3e-3 (form factor) too much before.
       ts.shade_boxes.clear();
       // Only where there is something to cut: most beams have none (a lit light).
       const bool any_cut = std::any_of(cuts.begin(), cuts.end(), [](unsigned char c) { return c != 0; });
-      if (tracer.hidden && any_cut) tracer.hidden->near_boxes(p, l, ts.shade_boxes);
+      const bool on_closed_surface = own >= 0 && in.closed && in.closed[own] != 0;
+      if (tracer.hidden && any_cut && !on_closed_surface) tracer.hidden->near_boxes(p, l, ts.shade_boxes);
       for (const std::int64_t i : order) {
         if (engine.empty()) break;
         const double* face = in.triangles + 9 * pieces[i].face;
