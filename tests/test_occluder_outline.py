@@ -414,8 +414,6 @@ def test_outline_from_tilted_points_on_the_benchmark_cow(tmp_path):
     # The same on the cow, where the settled subtrees take part: a subtree is settled only
     # where its faces and their neighbours lie above the point's horizon (a neighbour below
     # it is no candidate, so the outline along its far edges would go uncut).
-    from torchvec.shadow_beams import visible_light_polygons as vlp  # noqa: F401 (the path under test)
-
     table, _, _ = cow_ground_points(tmp_path, 0, count=1)
     rng = np.random.default_rng(3)
     cow_faces = (table.object_index == 0).nonzero().flatten()

@@ -86,6 +86,7 @@ from . import _C  # noqa: F401  (registers torch.ops.torchvec)
 from . import progress
 from .provenance import CROSSING, PENETRATION, TRIANGLE_EDGE, TRIANGLE_VERTEX, WINDOW_CORNER, WINDOW_EDGE
 from .scene_bvh import SceneBVH
+from .shading.polygon_irradiance import _clip_plan
 from .validation import as_float_tensor
 
 __all__ = ["LightPolygons", "visible_light_polygons", "MAX_LIGHT_HALF_ANGLE", "ProvenanceMismatchWarning"]
@@ -514,31 +515,19 @@ def _rises_above_horizon(side, offsets) -> torch.Tensor:
 
 
 def _clip_to_horizon(dirs, offsets, side):
-    """Sutherland-Hodgman of ragged spherical polygons against ``side >= 0`` (``side`` linear
-    in the direction): the crossing on the great arc a->b is ``(s_b a - s_a b) / (s_b - s_a)``,
-    exact whatever the vertex lengths, and normalised here. Same algorithm as
-    torchvec.shading.polygon_irradiance. Returns the clipped directions and offsets, and
-    ``side`` of the vertices kept (0 at the crossings)."""
-    n = dirs.shape[0]
-    if n == 0 or not bool((side < 0).any()):
+    """Clip ragged spherical polygons to ``side >= 0`` (``side`` linear in the direction;
+    ``torchvec.shading.polygon_irradiance._clip_plan``): the crossing on the great arc
+    a->b is ``(s_b a - s_a b) / (s_b - s_a)``, exact whatever the vertex lengths, and
+    normalised here. Returns the clipped directions and offsets, and ``side`` of the
+    vertices kept (0 at the crossings)."""
+    if dirs.shape[0] == 0 or not bool((side < 0).any()):
         return dirs, offsets, side
-    nxt = torch.arange(1, n + 1)
-    nxt[offsets[1:] - 1] = offsets[:-1]
-    sa, sb = side, side[nxt]
-    inside = sa >= 0
-    crosses = ((sa > 0) & (sb < 0)) | ((sa < 0) & (sb > 0))
-    emit = inside.long() + crosses.long()
-    end = torch.cumsum(emit, 0)
-    pos = end - emit
-    keep = inside.nonzero().squeeze(1)
-    cut = crosses.nonzero().squeeze(1)
-    ca, cb = dirs[cut], dirs[nxt[cut]]
-    za, zb = sa[cut].unsqueeze(1), sb[cut].unsqueeze(1)
-    hit = _unit((zb * ca - za * cb) / (zb - za))  # the vertices kept are unit already
-    slots = torch.cat([pos[keep], pos[cut] + inside[cut].long()])
-    out = dirs.new_zeros((keep.shape[0] + cut.shape[0], 3)).index_copy(0, slots, torch.cat([dirs[keep], hit]))
-    side_out = side.new_zeros(out.shape[0]).index_copy_(0, pos[keep], side[keep])
-    return out, torch.cat([end.new_zeros(1), end])[offsets], side_out
+    keep, cut, cut_next, slots, out_offsets = _clip_plan(side, offsets)
+    za, zb = side[cut].unsqueeze(1), side[cut_next].unsqueeze(1)
+    hit = _unit((zb * dirs[cut] - za * dirs[cut_next]) / (zb - za))  # the vertices kept are unit already
+    out = dirs.new_zeros((slots.shape[0], 3)).index_copy(0, slots, torch.cat([dirs[keep], hit]))
+    side_out = side.new_zeros(out.shape[0]).index_copy_(0, slots[: keep.shape[0]], side[keep])
+    return out, out_offsets, side_out
 
 
 @torch.library.register_fake("torchvec::shadow_beam_setup")

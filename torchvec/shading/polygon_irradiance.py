@@ -48,16 +48,21 @@ def _native(vertices: torch.Tensor) -> bool:
     return _HAVE_KERNELS and vertices.dtype == torch.float64 and vertices.device.type == "cpu"
 
 
-def _polygon_index(offsets: torch.Tensor, num_vertices: int):
-    """Polygon id and next vertex (cyclic within its polygon) of every vertex."""
-    device = offsets.device
+def _next_vertex(offsets: torch.Tensor, num_vertices: int) -> torch.Tensor:
+    """The next vertex (cyclic within its polygon) of every vertex."""
     counts = offsets[1:] - offsets[:-1]
-    poly = torch.repeat_interleave(torch.arange(counts.shape[0], device=device), counts,
-                                   output_size=num_vertices)
-    nxt = torch.arange(1, num_vertices + 1, device=device)
+    nxt = torch.arange(1, num_vertices + 1, device=offsets.device)
     nonempty = counts > 0
     nxt[offsets[1:][nonempty] - 1] = offsets[:-1][nonempty]  # last vertex closes the loop
-    return poly, nxt
+    return nxt
+
+
+def _polygon_index(offsets: torch.Tensor, num_vertices: int):
+    """Polygon id and next vertex (cyclic within its polygon) of every vertex."""
+    counts = offsets[1:] - offsets[:-1]
+    poly = torch.repeat_interleave(torch.arange(counts.shape[0], device=offsets.device), counts,
+                                   output_size=num_vertices)
+    return poly, _next_vertex(offsets, num_vertices)
 
 
 def _as_ragged(vertices: torch.Tensor, offsets: torch.Tensor | None):
@@ -86,41 +91,49 @@ def _as_ragged(vertices: torch.Tensor, offsets: torch.Tensor | None):
                      f"got {tuple(vertices.shape)}")
 
 
-def _clip_ragged(vertices: torch.Tensor, offsets: torch.Tensor):
-    """Sutherland–Hodgman against the plane z = 0, vectorised over all polygons."""
-    num_vertices = vertices.shape[0]
-    if num_vertices == 0:
-        return vertices, offsets
-    if not bool((vertices[:, 2] < 0).any()):
-        return vertices, offsets  # nothing below the horizon (e.g. clipped already)
-    _, nxt = _polygon_index(offsets, num_vertices)
-    za, zb = vertices[:, 2], vertices[nxt, 2]
-    # A vertex on the horizon counts as inside; an edge is crossed only when its ends are
-    # strictly on opposite sides, so a vertex on the horizon is never emitted twice.
-    inside = za >= 0
-    crosses = ((za > 0) & (zb < 0)) | ((za < 0) & (zb > 0))
+def _clip_plan(side: torch.Tensor, offsets: torch.Tensor):
+    """Sutherland–Hodgman of ragged polygons against ``side >= 0``, vectorised over all of
+    them (``side [V]`` linear in the vertex, e.g. its height over the horizon): which input
+    vertices are kept, which edges cross, and where everything goes.
+
+    Returns ``keep`` (vertices kept), ``cut`` (vertices whose edge to the next one crosses),
+    ``cut_next`` (those next vertices), ``slots`` (output row of each kept vertex, then of
+    each crossing) and the output offsets. A vertex on the plane counts as inside; an edge
+    is crossed only when its ends are strictly on opposite sides, so a vertex on the plane
+    is never emitted twice.
+    """
+    nxt = _next_vertex(offsets, side.shape[0])
+    sa, sb = side, side[nxt]
+    inside = sa >= 0
+    crosses = ((sa > 0) & (sb < 0)) | ((sa < 0) & (sb > 0))
     emit = inside.long() + crosses.long()
     end = torch.cumsum(emit, 0)
     pos = end - emit  # first output slot of each input vertex
     keep = inside.nonzero().squeeze(1)
     cut = crosses.nonzero().squeeze(1)
+    slots = torch.cat([pos[keep], pos[cut] + inside[cut].long()])
+    # Vertices are stored polygon by polygon, so the output boundaries are the running
+    # output count at the input boundaries.
+    return keep, cut, nxt[cut], slots, torch.cat([end.new_zeros(1), end])[offsets]
 
+
+def _clip_ragged(vertices: torch.Tensor, offsets: torch.Tensor):
+    """Sutherland–Hodgman against the plane z = 0, vectorised over all polygons."""
+    if vertices.shape[0] == 0:
+        return vertices, offsets
+    if not bool((vertices[:, 2] < 0).any()):
+        return vertices, offsets  # nothing below the horizon (e.g. clipped already)
+    keep, cut, cut_next, slots, out_offsets = _clip_plan(vertices[:, 2], offsets)
     # The crossing point of the chord a→b with z = 0. Its direction lies on the great arc
     # a→b, so this is exact for spherical polygons whatever the vertex lengths, and for
     # planar polygons it is the true edge point. za and zb have opposite signs, so zb − za
     # does not cancel.
-    ca, cb = vertices[cut], vertices[nxt[cut]]
+    ca, cb = vertices[cut], vertices[cut_next]
     za_c, zb_c = ca[:, 2:3], cb[:, 2:3]
     hit_xy = (zb_c * ca[:, :2] - za_c * cb[:, :2]) / (zb_c - za_c)
     hit = torch.cat([hit_xy, torch.zeros_like(hit_xy[:, :1])], dim=1)
-
-    slots = torch.cat([pos[keep], pos[cut] + inside[cut].long()])
     values = torch.cat([vertices[keep], hit])
-    out = vertices.new_zeros((keep.shape[0] + cut.shape[0], 3)).index_copy(0, slots, values)
-
-    # Vertices are stored polygon by polygon, so the output boundaries are the running
-    # output count at the input boundaries.
-    out_offsets = torch.cat([end.new_zeros(1), end])[offsets]
+    out = vertices.new_zeros((slots.shape[0], 3)).index_copy(0, slots, values)
     return out, out_offsets
 
 
