@@ -90,6 +90,9 @@ class Vectorizer {
  private:
   // Cut lines of triangle t's clipped outline `tri` into w_.cut_a / w_.cut_b (see insert).
   void edge_cuts(std::int32_t t, const Ring& tri);
+  // The order in which to cut `host` along the cut lines of edge_cuts, into w_.cut_order:
+  // the line with the most of the host outside it first (see there why).
+  void order_cuts(const Ring& host);
   // True when `host` and `tri` are apart along one of their edges.
   bool separated_from(const Ring& host, const Ring& tri) const;
   struct Plane {
@@ -152,6 +155,8 @@ class Vectorizer {
     std::vector<VisiblePolygon> pieces;
     std::vector<Ring> residuals;
     std::vector<Point> cut_a, cut_b;
+    std::vector<double> cut_ux, cut_uy, cut_score;  // unit direction of each cut line (order_cuts)
+    std::vector<std::int32_t> cut_order;
     std::vector<int> clip_s;  // clip_to_window's
     std::vector<i128> clip_c;
     Ring clip_left, clip_right;
