@@ -32,6 +32,21 @@ void Vectorizer::reset(const double* window, int num_corners, const double* tria
   extra_provs_.reserve(std::size_t(4 * n_ + 64));
   window_.resize(k_);
   for (int w = 0; w < k_; ++w) window_[w] = Point{to_fixed(window[2 * w]), to_fixed(window[2 * w + 1])};
+  window_box_ = Box{window_[0].x, window_[0].y, window_[0].x, window_[0].y};
+  for (const Point& p : window_) {
+    window_box_.x0 = std::min(window_box_.x0, p.x);
+    window_box_.y0 = std::min(window_box_.y0, p.y);
+    window_box_.x1 = std::max(window_box_.x1, p.x);
+    window_box_.y1 = std::max(window_box_.y1, p.y);
+  }
+  // Four corners, each a corner of the box, all different: the box itself (the window is
+  // convex and counter-clockwise, checked by the caller).
+  window_is_box_ = k_ == 4;
+  for (int w = 0; w < k_ && window_is_box_; ++w) {
+    const Point& p = window_[w];
+    window_is_box_ = (p.x == window_box_.x0 || p.x == window_box_.x1) && (p.y == window_box_.y0 || p.y == window_box_.y1) &&
+                     p != window_[(w + 1) % k_] && p != window_[(w + 2) % k_];
+  }
 
   planes_.resize(n_);
   double zscale = 0.0;
@@ -349,7 +364,7 @@ bool Vectorizer::fixed_point_polygon(std::int64_t t, Ring& out) {
     out.swap(rev);
   }
   if (!make_convex(out)) return false;
-  clip_to_window(out);
+  if (!clip_to_window(out)) return true;
   return out.size() >= 3 && make_convex(out);
 }
 
@@ -483,7 +498,15 @@ bool Vectorizer::ideal_sides(const Ring& r, const Point& a, const Point& b, std:
   return touched;
 }
 
-void Vectorizer::clip_to_window(Ring& poly) {
+bool Vectorizer::clip_to_window(Ring& poly) {
+  // Inside a rectangular window, every vertex is on or inside each window edge: the
+  // classification below would leave the polygon as it is (a tenth of the dragon's
+  // instructions in one beam went to finding that out, window edge by window edge).
+  if (window_is_box_ && !poly.empty()) {
+    const Box b = bounds(poly);
+    if (b.x0 >= window_box_.x0 && b.x1 <= window_box_.x1 && b.y0 >= window_box_.y0 && b.y1 <= window_box_.y1)
+      return false;
+  }
   // The engine's own scratch, not thread_local: in a shared library every thread_local
   // access is a call (__tls_get_addr), 2% of a shadow beam's time at 4 per triangle.
   std::vector<int>& s = w_.clip_s;
@@ -494,13 +517,14 @@ void Vectorizer::clip_to_window(Ring& poly) {
     if (side > 0) continue;
     if (side < 0) {
       poly.clear();
-      return;
+      return true;
     }
     const std::int32_t cut = window_line(w);
     split_exact(poly, s, c, cut, left, right, [&](std::int32_t edge, Point& p) { return snap(add_crossing(edge, cut), p); });
     poly.swap(left);
     if (!make_convex(poly)) poly.clear();
   }
+  return true;
 }
 
 void Vectorizer::insert_all() {

@@ -106,7 +106,8 @@ class Vectorizer {
   // Whether triangle t surely meets nothing in the tree (see Vbvh::meets_nothing).
   bool hidden_before_clipping(std::int64_t t) const;
   void maybe_rebuild();
-  void clip_to_window(Ring& poly);
+  // False when `poly` surely needed no clipping (it lies inside a rectangular window).
+  bool clip_to_window(Ring& poly);
   // The window `win` cut along the background grid's cell boundaries (`cells` per side),
   // each piece clipped to the window, appended to `out`.
   void split_into_cells(const Ring& win, int cells, std::vector<Ring>& out);
@@ -174,6 +175,10 @@ class Vectorizer {
   double depth_tol_ = 0.0;
   std::int32_t guard_line_[4] = {-1, -1, -1, -1};
   std::vector<Point> window_;
+  // The window is the axis-aligned rectangle window_box_ (the default square, pixel and
+  // shadow beams): a polygon inside that box needs no clipping.
+  bool window_is_box_ = false;
+  Box window_box_{0, 0, 0, 0};
   std::vector<Plane> planes_;
   // Canonical id of each line: edges with the same two endpoints (a mesh edge seen from
   // both faces), or lying exactly on a window edge, are one line.
