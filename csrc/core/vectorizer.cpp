@@ -108,9 +108,10 @@ void Vectorizer::reset(const double* window, int num_corners, const double* tria
   leaves_at_rebuild_ = 1;
   // Front to back with the grid, hosts are found near where their leaves were hung, and
   // rebuilding at every doubling cost 6% of a 1.6M-triangle dragon for no faster
-  // queries (never rebuilding measured the same as every 8x); in index order and in
-  // small beams the tree holds the uncovered window too, and rebuilds pay (see Vbvh).
-  rebuild_growth_ = grid ? 8 : 2;
+  // queries. Every 8x still cost instructions for none saved (dragon, callgrind: 100k
+  // 0.6%, 25k 2.2%; 1.6M no slower), so such beams never rebuild. In index order and
+  // in small beams the tree holds the uncovered window too, and rebuilds pay (see Vbvh).
+  rebuild_growth_ = grid ? 0 : 2;
 }
 
 void Vectorizer::split_into_cells(const Ring& win, int cells, std::vector<Ring>& out) {
@@ -584,7 +585,7 @@ void Vectorizer::insert_all() {
 
 void Vectorizer::maybe_rebuild() {
   const std::int64_t leaves = tree_.tree_leaf_count();
-  if (leaves >= 64 && leaves > rebuild_growth_ * leaves_at_rebuild_) {
+  if (rebuild_growth_ > 0 && leaves >= 64 && leaves > rebuild_growth_ * leaves_at_rebuild_) {
     tree_.rebuild();
     leaves_at_rebuild_ = leaves;
   }

@@ -165,7 +165,7 @@ class Vectorizer {
     std::vector<std::uint32_t> radix_count;
   } w_;
   std::int64_t leaves_at_rebuild_ = 0;
-  std::int64_t rebuild_growth_ = 2;  // rebuild the tree when its leaves have grown this much
+  std::int64_t rebuild_growth_ = 2;  // rebuild the tree when its leaves have grown this much (0: never)
 
   VectorizeOptions opt_;
   const double* tri_ = nullptr;
