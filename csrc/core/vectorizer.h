@@ -175,8 +175,8 @@ class Vectorizer {
   double depth_tol_ = 0.0;
   std::int32_t guard_line_[4] = {-1, -1, -1, -1};
   std::vector<Point> window_;
-  // The window is the axis-aligned rectangle window_box_ (the default square, pixel and
-  // shadow beams): a polygon inside that box needs no clipping.
+  // The window is the axis-aligned rectangle window_box_ (the default square, pixel
+  // tiles; not a shadow beam's light hull): a polygon inside that box needs no clipping.
   bool window_is_box_ = false;
   Box window_box_{0, 0, 0, 0};
   std::vector<Plane> planes_;
