@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import torch
 
 from .integrals import polygon_areas
+from .shading.polygon_irradiance import next_vertex
 
 __all__ = [
     "MAX_GROUPS",
@@ -48,9 +49,7 @@ def polygon_moments(vertices: torch.Tensor, offsets: torch.Tensor) -> tuple[torc
     num = offsets.shape[0] - 1
     counts = offsets[1:] - offsets[:-1]
     poly = torch.repeat_interleave(torch.arange(num), counts, output_size=vertices.shape[0])
-    nxt = torch.arange(1, vertices.shape[0] + 1)
-    nonempty = counts > 0
-    nxt[offsets[1:][nonempty] - 1] = offsets[:-1][nonempty]
+    nxt = next_vertex(offsets, vertices.shape[0])
     a, b = vertices, vertices[nxt]
     cross = a[:, 0] * b[:, 1] - b[:, 0] * a[:, 1]
     moment = torch.zeros(num, 2, dtype=vertices.dtype).index_add(0, poly, (a + b) * cross.unsqueeze(1)) / 6.0
@@ -175,9 +174,7 @@ def _inside_convex(vertices: torch.Tensor, offsets: torch.Tensor, rows: torch.Te
     vidx, off = ragged_rows(offsets, rows)
     counts = off[1:] - off[:-1]
     owner = torch.repeat_interleave(torch.arange(rows.shape[0]), counts, output_size=vidx.shape[0])
-    nxt = torch.arange(1, vidx.shape[0] + 1)
-    nonempty = counts > 0
-    nxt[off[1:][nonempty] - 1] = off[:-1][nonempty]
+    nxt = next_vertex(off, vidx.shape[0])
     v = vertices.detach()[vidx]
     edge = v[nxt] - v
     rel = points.detach()[owner] - v

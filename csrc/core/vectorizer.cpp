@@ -32,21 +32,6 @@ void Vectorizer::reset(const double* window, int num_corners, const double* tria
   extra_provs_.reserve(std::size_t(4 * n_ + 64));
   window_.resize(k_);
   for (int w = 0; w < k_; ++w) window_[w] = Point{to_fixed(window[2 * w]), to_fixed(window[2 * w + 1])};
-  window_box_ = Box{window_[0].x, window_[0].y, window_[0].x, window_[0].y};
-  for (const Point& p : window_) {
-    window_box_.x0 = std::min(window_box_.x0, p.x);
-    window_box_.y0 = std::min(window_box_.y0, p.y);
-    window_box_.x1 = std::max(window_box_.x1, p.x);
-    window_box_.y1 = std::max(window_box_.y1, p.y);
-  }
-  // Four corners, each a corner of the box, all different: the box itself (the window is
-  // convex and counter-clockwise, checked by the caller).
-  window_is_box_ = k_ == 4;
-  for (int w = 0; w < k_ && window_is_box_; ++w) {
-    const Point& p = window_[w];
-    window_is_box_ = (p.x == window_box_.x0 || p.x == window_box_.x1) && (p.y == window_box_.y0 || p.y == window_box_.y1) &&
-                     p != window_[(w + 1) % k_] && p != window_[(w + 2) % k_];
-  }
 
   planes_.resize(n_);
   double zscale = 0.0;
@@ -78,6 +63,15 @@ void Vectorizer::reset(const double* window, int num_corners, const double* tria
 
   Ring win(k_);
   for (int w = 0; w < k_; ++w) win[w] = Vertex{window_[w], std::int32_t(3 * n_ + w), window_line(w)};
+  window_box_ = bounds(win);
+  // Four corners, each a corner of the box, all different: the box itself (the window is
+  // convex and counter-clockwise, checked by the caller).
+  window_is_box_ = k_ == 4;
+  for (int w = 0; w < k_ && window_is_box_; ++w) {
+    const Point& p = window_[w];
+    window_is_box_ = (p.x == window_box_.x0 || p.x == window_box_.x1) && (p.y == window_box_.y0 || p.y == window_box_.y1) &&
+                     p != window_[(w + 1) % k_] && p != window_[(w + 2) % k_];
+  }
   // About 32 triangles per background cell (measured on the dragon from 25k to 1.6M
   // triangles; 16 and 64 within a few per cent): a beam's grid costs little next to the
   // beam, and a big beam's queries read a few short lists. The depth bound's cells are
@@ -101,7 +95,7 @@ void Vectorizer::reset(const double* window, int num_corners, const double* tria
     std::vector<Ring>& pieces = w_.residuals;
     pieces.clear();
     split_into_cells(win, cells, pieces);
-    tree_.reset(pieces, bounds(win), kInf, cells, 2 * cells);
+    tree_.reset(pieces, window_box_, kInf, cells, 2 * cells);
   } else {
     tree_.reset(std::move(win), kInf, grid ? cells : 0, 2 * cells);
   }
@@ -139,10 +133,6 @@ void Vectorizer::split_into_cells(const Ring& win, int cells, std::vector<Ring>&
   std::vector<std::int32_t> lx(xs.size()), ly(ys.size());
   for (std::size_t i = 0; i < xs.size(); ++i) lx[i] = line_at(0, xs[i], i == 0 || i + 1 == xs.size());
   for (std::size_t i = 0; i < ys.size(); ++i) ly[i] = line_at(1, ys[i], i == 0 || i + 1 == ys.size());
-  // The window is its box when all four sides are window lines: nothing to clip.
-  auto window_edge = [&](std::int32_t line) { return line < 3 * n_ + k_; };  // cell lines come after
-  const bool is_box =
-      k_ == 4 && window_edge(lx.front()) && window_edge(lx.back()) && window_edge(ly.front()) && window_edge(ly.back());
   const std::size_t nx = xs.size(), ny = ys.size();
   std::vector<std::int32_t> corner(nx * ny);  // crossings, made once for the cells around them
   for (std::size_t r = 0; r < ny; ++r)
@@ -154,10 +144,8 @@ void Vectorizer::split_into_cells(const Ring& win, int cells, std::vector<Ring>&
       cell[1] = Vertex{Point{xs[c + 1], ys[r]}, corner[r * nx + c + 1], lx[c + 1]};
       cell[2] = Vertex{Point{xs[c + 1], ys[r + 1]}, corner[(r + 1) * nx + c + 1], ly[r + 1]};
       cell[3] = Vertex{Point{xs[c], ys[r + 1]}, corner[(r + 1) * nx + c], lx[c]};
-      if (!is_box) {
-        clip_to_window(cell);
-        if (cell.size() < 3) continue;
-      }
+      clip_to_window(cell);  // nothing to do in a rectangular window (window_is_box_)
+      if (cell.size() < 3) continue;
       out.push_back(std::move(cell));
     }
   }

@@ -48,8 +48,9 @@ def _native(vertices: torch.Tensor) -> bool:
     return _HAVE_KERNELS and vertices.dtype == torch.float64 and vertices.device.type == "cpu"
 
 
-def _next_vertex(offsets: torch.Tensor, num_vertices: int) -> torch.Tensor:
-    """The next vertex (cyclic within its polygon) of every vertex."""
+def next_vertex(offsets: torch.Tensor, num_vertices: int) -> torch.Tensor:
+    """The next vertex (cyclic within its polygon) of every vertex of ragged polygons
+    stored polygon by polygon (polygon k is ``offsets[k]:offsets[k + 1]``)."""
     counts = offsets[1:] - offsets[:-1]
     nxt = torch.arange(1, num_vertices + 1, device=offsets.device)
     nonempty = counts > 0
@@ -62,7 +63,7 @@ def _polygon_index(offsets: torch.Tensor, num_vertices: int):
     counts = offsets[1:] - offsets[:-1]
     poly = torch.repeat_interleave(torch.arange(counts.shape[0], device=offsets.device), counts,
                                    output_size=num_vertices)
-    return poly, _next_vertex(offsets, num_vertices)
+    return poly, next_vertex(offsets, num_vertices)
 
 
 def _as_ragged(vertices: torch.Tensor, offsets: torch.Tensor | None):
@@ -102,7 +103,7 @@ def _clip_plan(side: torch.Tensor, offsets: torch.Tensor):
     is crossed only when its ends are strictly on opposite sides, so a vertex on the plane
     is never emitted twice.
     """
-    nxt = _next_vertex(offsets, side.shape[0])
+    nxt = next_vertex(offsets, side.shape[0])
     sa, sb = side, side[nxt]
     inside = sa >= 0
     crosses = ((sa > 0) & (sb < 0)) | ((sa < 0) & (sb > 0))
