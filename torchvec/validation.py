@@ -66,9 +66,22 @@ def as_float_tensor(value, name: str, shape: tuple, *, dtype: torch.dtype = torc
         raise ValueError(f"{name} must have shape {want}, got {list(value.shape)}")
     if value.device.type != "cpu":
         raise ValueError(f"{name} must be on the CPU (torchvec is CPU-only for now), got device {value.device}")
-    if not bool(torch.isfinite(value.detach()).all()):
+    if not all_finite(value.detach()):
         raise ValueError(f"{name} contains NaN or infinite values")
     return value
+
+
+def all_finite(x: torch.Tensor) -> bool:
+    """True when no element of the float tensor ``x`` is NaN or infinite.
+
+    A NaN or an infinity makes the sum NaN or infinite whatever else is summed, so a
+    finite sum proves every element finite. Only a sum that overflows from finite values
+    needs the elementwise test. This matters for big inputs: ``isfinite(x).all()``
+    writes a boolean mask and takes 0.15 s on a 1.6M-triangle beam (6% of the beam).
+    """
+    if x.numel() == 0:
+        return True
+    return bool(torch.isfinite(x.sum())) or bool(torch.isfinite(x).all())
 
 
 def check_name(name, what: str) -> str:
