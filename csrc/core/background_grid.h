@@ -27,6 +27,8 @@
 #include <cstdint>
 #include <vector>
 
+#include "big_vector.h"
+
 #include "convex_polygon.h"
 
 namespace tv {
@@ -85,9 +87,9 @@ class BackgroundGrid {
   // generation; queries drop the stale entries of the cells they read.
   mutable std::vector<std::vector<Entry>> lists_;
   std::vector<double> cover_;                // [cover cell]
-  std::vector<Box> boxes_;                   // by polygon id
-  std::vector<std::uint32_t> generation_;    // by polygon id
-  mutable std::vector<std::uint32_t> seen_;  // by polygon id: last query that met it (scratch)
+  BigVector<Box> boxes_;                   // by polygon id
+  BigVector<std::uint32_t> generation_;    // by polygon id
+  mutable BigVector<std::uint32_t> seen_;  // by polygon id: last query that met it (scratch)
   mutable std::uint32_t epoch_ = 0;
   std::int64_t count_ = 0;
 };

@@ -84,7 +84,7 @@ std::size_t EdgeLines::find(const Slot& key) const {
 }
 
 void EdgeLines::grow() {
-  std::vector<Slot> old(slots_.size() * 2, Slot{0, 0, 0, 0, -1, 0});
+  BigVector<Slot> old(slots_.size() * 2, Slot{0, 0, 0, 0, -1, 0});
   old.swap(slots_);
   for (const Slot& s : old)
     if (s.epoch == epoch_) slots_[find(s)] = s;

@@ -11,6 +11,7 @@
 #include <cstdint>
 #include <vector>
 
+#include "big_vector.h"
 #include "fixed_point.h"
 
 namespace tv {
@@ -49,8 +50,8 @@ class EdgeLines {
   const double* tri_ = nullptr;
   std::int64_t n_ = 0;
   const std::vector<Point>* window_ = nullptr;
-  std::vector<std::int32_t> canon_;  // [3n], -1 until asked for
-  std::vector<Slot> slots_;
+  BigVector<std::int32_t> canon_;  // [3n], -1 until asked for
+  BigVector<Slot> slots_;
   std::size_t live_ = 0;
   std::uint32_t epoch_ = 0;
 };

@@ -23,6 +23,7 @@
 #include <vector>
 
 #include "background_grid.h"
+#include "big_vector.h"
 #include "convex_polygon.h"
 
 namespace tv {
@@ -88,7 +89,7 @@ class Vbvh {
   // whose nearest point is behind it is hidden everywhere.
   double zmax() const;
   VisiblePolygon& poly(std::int32_t id) { return polys_[id]; }
-  const std::vector<VisiblePolygon>& polygons() const { return polys_; }
+  const BigVector<VisiblePolygon>& polygons() const { return polys_; }
   bool alive(std::int32_t poly) const { return polys_[poly].node >= 0; }
 
  private:
@@ -131,8 +132,8 @@ class Vbvh {
   // Where polygon `poly` hangs: its parent (-1 for the root) and slot.
   void location(std::int32_t poly, std::int32_t& parent, std::int32_t& slot) const;
 
-  std::vector<VbvhNode> nodes_;
-  std::vector<VisiblePolygon> polys_;
+  BigVector<VbvhNode> nodes_;
+  BigVector<VisiblePolygon> polys_;
   std::vector<std::int32_t> free_nodes_, free_polys_;
   static constexpr std::int32_t kNoRoot = INT32_MIN;  // an empty tree
   std::int32_t root_ = kNoRoot;  // a node, ~polygon, or kNoRoot

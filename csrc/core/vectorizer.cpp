@@ -531,8 +531,8 @@ void Vectorizer::insert_all() {
   // order-preserving integer form: about 6 significant digits), and the sort two stable
   // radix passes over (key, index) words, a third of the cost of std::sort (which
   // small beams, like the primary renderer's tiles, keep: the passes clear 2^16 counts).
-  std::vector<std::uint64_t>& order = w_.order;
-  std::vector<std::uint64_t>& tmp = w_.order_tmp;
+  BigVector<std::uint64_t>& order = w_.order;
+  BigVector<std::uint64_t>& tmp = w_.order_tmp;
   order.resize(std::size_t(n_));
   tmp.resize(std::size_t(n_));
   for (std::int64_t t = 0; t < n_; ++t) {
@@ -1037,7 +1037,7 @@ bool Vectorizer::separated_from(const Ring& host, const Ring& tri) const {
 void Vectorizer::drop_uncovered() {
   std::vector<std::int32_t>& ids = w_.leaves;
   ids.clear();
-  const std::vector<VisiblePolygon>& polys = tree_.polygons();
+  const BigVector<VisiblePolygon>& polys = tree_.polygons();
   for (std::size_t i = 0; i < polys.size(); ++i)
     if (polys[i].node >= 0 && polys[i].owner < 0) ids.push_back(std::int32_t(i));
   for (const std::int32_t id : ids) tree_.remove(id);
@@ -1045,7 +1045,7 @@ void Vectorizer::drop_uncovered() {
 
 bool Vectorizer::place_disjoint(const std::int64_t* ids, std::size_t count) {
   constexpr std::size_t kMaxPlaced = 8;
-  const std::vector<VisiblePolygon>& polys = tree_.polygons();
+  const BigVector<VisiblePolygon>& polys = tree_.polygons();
   if (count == 0 || count > kMaxPlaced || polys.size() != 1 || polys[0].owner >= 0 ||
       polys[0].node != Vbvh::kTreeRoot)
     return false;

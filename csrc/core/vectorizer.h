@@ -10,6 +10,7 @@
 #include <utility>
 #include <vector>
 
+#include "big_vector.h"
 #include "convex_polygon.h"
 #include "edge_lines.h"
 #include "provenance.h"
@@ -30,11 +31,11 @@ struct VectorizeOptions {
 
 // Ragged output, ready to be copied into tensors.
 struct VectorizeOutput {
-  std::vector<double> xy;              // [V, 2], window units
-  std::vector<std::int64_t> offsets;   // [P + 1]
-  std::vector<std::int64_t> labels;    // [P], -1 = uncovered window
-  std::vector<std::int64_t> triangle;  // [P], -1 = none
-  std::vector<std::int64_t> prov;      // [V, 7], torchvec/provenance.py
+  BigVector<double> xy;              // [V, 2], window units
+  BigVector<std::int64_t> offsets;   // [P + 1]
+  BigVector<std::int64_t> labels;    // [P], -1 = uncovered window
+  BigVector<std::int64_t> triangle;  // [P], -1 = none
+  BigVector<std::int64_t> prov;      // [V, 7], torchvec/provenance.py
   void clear() { xy.clear(); offsets.assign(1, 0); labels.clear(); triangle.clear(); prov.clear(); }
 };
 
@@ -161,7 +162,7 @@ class Vectorizer {
     std::vector<int> clip_s;  // clip_to_window's
     std::vector<i128> clip_c;
     Ring clip_left, clip_right;
-    std::vector<std::uint64_t> order, order_tmp;  // insertion order of insert_all: (depth key, index)
+    BigVector<std::uint64_t> order, order_tmp;  // insertion order of insert_all: (depth key, index)
     std::vector<std::uint32_t> radix_count;
   } w_;
   std::int64_t leaves_at_rebuild_ = 0;
@@ -179,7 +180,7 @@ class Vectorizer {
   // tiles; not a shadow beam's light hull): a polygon inside that box needs no clipping.
   bool window_is_box_ = false;
   Box window_box_{0, 0, 0, 0};
-  std::vector<Plane> planes_;
+  BigVector<Plane> planes_;
   // Canonical id of each line: edges with the same two endpoints (a mesh edge seen from
   // both faces), or lying exactly on a window edge, are one line.
   EdgeLines edge_lines_;
@@ -190,8 +191,8 @@ class Vectorizer {
   // at a shared corner only; true when it changed a side.
   bool ideal_sides(const Ring& r, const Point& a, const Point& b, std::int32_t cut_line, std::vector<int>& s,
                    std::vector<i128>& c);
-  std::vector<LineRec> extra_lines_;  // ids from 3N + K on
-  std::vector<ProvRec> extra_provs_;  // ids from 3N + K on
+  BigVector<LineRec> extra_lines_;  // ids from 3N + K on
+  BigVector<ProvRec> extra_provs_;  // ids from 3N + K on
   Vbvh tree_;
 };
 

@@ -33,8 +33,8 @@ inline void check_ragged_polygons(const at::Tensor& vertices, const at::Tensor& 
                     " without decreasing; entry ", bad, " breaks that");
 }
 
-template <class T>
-at::Tensor vector_to_tensor(const std::vector<T>& v, std::vector<std::int64_t> shape, at::ScalarType dtype) {
+template <class T, class Alloc>
+at::Tensor vector_to_tensor(const std::vector<T, Alloc>& v, std::vector<std::int64_t> shape, at::ScalarType dtype) {
   at::Tensor t = at::empty(shape, at::TensorOptions().dtype(dtype));
   if (!v.empty()) std::memcpy(t.data_ptr(), v.data(), v.size() * sizeof(T));
   return t;
@@ -42,11 +42,11 @@ at::Tensor vector_to_tensor(const std::vector<T>& v, std::vector<std::int64_t> s
 
 // A tensor that owns the vector's storage instead of a copy of it: for outputs sized
 // exactly (reserved up front), where a copy of a whole beam's output is pure cost.
-template <class T>
-at::Tensor adopt_as_tensor(std::vector<T>&& v, std::vector<std::int64_t> shape, at::ScalarType dtype) {
+template <class T, class Alloc>
+at::Tensor adopt_as_tensor(std::vector<T, Alloc>&& v, std::vector<std::int64_t> shape, at::ScalarType dtype) {
   TORCH_CHECK(sizeof(T) == c10::elementSize(dtype), "adopt_as_tensor: element size mismatch");
   if (v.empty()) return at::empty(shape, at::TensorOptions().dtype(dtype));
-  auto* owner = new std::vector<T>(std::move(v));
+  auto* owner = new std::vector<T, Alloc>(std::move(v));
   return at::from_blob(
       owner->data(), shape, [owner](void*) { delete owner; }, at::TensorOptions().dtype(dtype));
 }
