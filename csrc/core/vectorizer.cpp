@@ -100,12 +100,14 @@ void Vectorizer::reset(const double* window, int num_corners, const double* tria
     tree_.reset(std::move(win), kInf, grid ? cells : 0, 2 * cells);
   }
   leaves_at_rebuild_ = 1;
-  // Front to back with the grid, hosts are found near where their leaves were hung, and
+  // Front to back, hosts are found near where their leaves were hung. With the grid,
   // rebuilding at every doubling cost 6% of a 1.6M-triangle dragon for no faster
-  // queries. Every 8x still cost instructions for none saved (dragon, callgrind: 100k
-  // 0.6%, 25k 2.2%; 1.6M no slower), so such beams never rebuild. In index order and
-  // in small beams the tree holds the uncovered window too, and rebuilds pay (see Vbvh).
-  rebuild_growth_ = grid ? 0 : 2;
+  // queries, and every 8x still cost instructions for none saved (dragon, callgrind:
+  // 100k 0.6%, 25k 2.2%; 1.6M no slower). Small front-to-back beams gain nothing from
+  // it either (callgrind: a 64^2 render's shadow beams 0.86% fewer instructions without,
+  // 256^2 primary tiles of the 100k dragon 0.5%). So only index order rebuilds: there the
+  // tree holds the uncovered window, covered evenly all along, and rebuilds pay (Vbvh).
+  rebuild_growth_ = opt_.depth_order ? 0 : 2;
 }
 
 void Vectorizer::split_into_cells(const Ring& win, int cells, std::vector<Ring>& out) {
