@@ -116,3 +116,22 @@ def test_exception_window_for_no_triangles():
     # The window is checked even when there is nothing to insert.
     with pytest.raises(ValueError, match="window"):
         torchvec.vectorize(torch.zeros(0, 3, 3), window=torch.tensor(SQUARE[::-1]))
+
+
+def test_huge_finite_values_are_not_mistaken_for_infinities():
+    # Finite values whose sum overflows: the finiteness check falls back to the
+    # elementwise test instead of rejecting them. Depths this large are legal input.
+    t = _tri(4)
+    t[:, :, 2] = 1e308
+    vis = torchvec.vectorize(t)
+    assert math.isclose(float(vis.areas().sum()), 4.0, rel_tol=1e-9)
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+def test_non_finite_among_huge_values(bad):
+    # A non-finite entry is caught whatever the others sum to.
+    t = _tri(4)
+    t[:, :, 2] = 1e308
+    t[3, 1, 2] = bad
+    with pytest.raises(ValueError, match="triangles contains NaN or infinite"):
+        torchvec.vectorize(t)

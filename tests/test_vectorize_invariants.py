@@ -131,3 +131,27 @@ def test_default_labels_equal_explicit_index_labels(scene):
     assert torch.equal(a.labels, b.labels) and torch.equal(a.triangle, b.triangle)
     np.testing.assert_array_equal(a.visible_area_per_label(n).numpy(), a.visible_area_per_triangle(n).numpy())
     np.testing.assert_allclose(b.visible_area_per_triangle(n).numpy(), a.visible_area_per_triangle(n).numpy(), atol=1e-12)
+
+
+def test_big_beam_two_layers():
+    # 160k triangles: big enough that the engine's arrays (planes, polygons, provenance,
+    # output) are huge-page maps (csrc/core/big_vector.h), not operator new blocks. A
+    # 200 x 200 grid of slanted quads covers the window in front of a shifted copy: every
+    # front triangle is visible whole, the back layer nowhere, whatever the order.
+    k = 200
+    s = np.linspace(-1.0, 1.0, k + 1)
+    x, y = np.meshgrid(s, s, indexing="ij")
+    p = np.stack([x, y, 0.3 + 0.05 * x + 0.02 * y], axis=-1)
+    a, b, c, d = p[:-1, :-1], p[1:, :-1], p[1:, 1:], p[:-1, 1:]
+    front = np.concatenate([np.stack([a, b, c], 2).reshape(-1, 3, 3), np.stack([a, c, d], 2).reshape(-1, 3, 3)])
+    back = front.copy()
+    back[:, :, :2] += 0.3 / k  # edges that cross the front layer's
+    back[:, :, 2] += 0.5
+    tri = torch.from_numpy(np.concatenate([front, back]))
+    vis = torchvec.vectorize(tri)
+    assert_valid(vis, tri.shape[0], overlaps=False)
+    per_triangle = torch.zeros(tri.shape[0], dtype=torch.float64).index_add_(
+        0, vis.triangle[vis.triangle >= 0], vis.areas()[vis.triangle >= 0])
+    assert torch.allclose(per_triangle[: front.shape[0]], torch.full((front.shape[0],), 2.0 / k**2, dtype=torch.float64), rtol=1e-6, atol=0.0)  # rounding to the grid: ~3e-7
+    assert float(per_triangle[front.shape[0]:].abs().max()) == 0.0
+    assert bool((vis.labels >= 0).all())  # nothing of the window left uncovered
