@@ -31,29 +31,29 @@ class SmallVector {
   }
   SmallVector& operator=(SmallVector&& o) noexcept {
     if (this != &o) {
-      std::free(heap_);
-      heap_ = nullptr;
-      cap_ = kInline;
+      release();
       take(o);
     }
     return *this;
   }
-  ~SmallVector() { std::free(heap_); }
+  ~SmallVector() { release(); }
 
   std::size_t size() const { return size_; }
   bool empty() const { return size_ == 0; }
-  T* data() { return heap_ ? heap_ : inline_; }
-  const T* data() const { return heap_ ? heap_ : inline_; }
-  T* begin() { return data(); }
-  T* end() { return data() + size_; }
-  const T* begin() const { return data(); }
-  const T* end() const { return data() + size_; }
-  T& operator[](std::size_t i) { return data()[i]; }
-  const T& operator[](std::size_t i) const { return data()[i]; }
-  T& front() { return data()[0]; }
-  const T& front() const { return data()[0]; }
-  T& back() { return data()[size_ - 1]; }
-  const T& back() const { return data()[size_ - 1]; }
+  // One load: data_ always points at the elements, inline or on the heap (a "heap or
+  // inline" test at every element access was 2% of a dragon run's instructions).
+  T* data() { return data_; }
+  const T* data() const { return data_; }
+  T* begin() { return data_; }
+  T* end() { return data_ + size_; }
+  const T* begin() const { return data_; }
+  const T* end() const { return data_ + size_; }
+  T& operator[](std::size_t i) { return data_[i]; }
+  const T& operator[](std::size_t i) const { return data_[i]; }
+  T& front() { return data_[0]; }
+  const T& front() const { return data_[0]; }
+  T& back() { return data_[size_ - 1]; }
+  const T& back() const { return data_[size_ - 1]; }
 
   // Keeps the storage: a cleared scratch polygon is refilled without allocating.
   void clear() { size_ = 0; }
@@ -62,17 +62,17 @@ class SmallVector {
   }
   void resize(std::size_t n) {
     reserve(n);
-    if (n > size_) std::memset(static_cast<void*>(data() + size_), 0, (n - size_) * sizeof(T));
+    if (n > size_) std::memset(static_cast<void*>(data_ + size_), 0, (n - size_) * sizeof(T));
     size_ = std::uint32_t(n);
   }
   void push_back(const T& v) {
     if (size_ == cap_) {
       const T copy = v;  // v may live in this vector
       grow(2 * std::size_t(cap_));
-      data()[size_++] = copy;
+      data_[size_++] = copy;
       return;
     }
-    data()[size_++] = v;
+    data_[size_++] = v;
   }
   void pop_back() { --size_; }
   T* erase(T* at) {
@@ -84,7 +84,7 @@ class SmallVector {
   void assign(It first, It last) {
     const std::size_t n = std::size_t(last - first);
     reserve(n);
-    T* d = data();
+    T* d = data_;
     for (std::size_t i = 0; i < n; ++i) d[i] = first[i];
     size_ = std::uint32_t(n);
   }
@@ -95,29 +95,37 @@ class SmallVector {
   }
 
  private:
+  bool on_heap() const { return data_ != inline_; }
+  void release() noexcept {
+    if (on_heap()) std::free(data_);
+    data_ = inline_;
+    cap_ = kInline;
+  }
   void grow(std::size_t n) {
     T* fresh = static_cast<T*>(std::malloc(n * sizeof(T)));
     if (!fresh) throw std::bad_alloc();
-    std::memcpy(static_cast<void*>(fresh), data(), size_ * sizeof(T));
-    std::free(heap_);
-    heap_ = fresh;
+    std::memcpy(static_cast<void*>(fresh), data_, size_ * sizeof(T));
+    if (on_heap()) std::free(data_);
+    data_ = fresh;
     cap_ = std::uint32_t(n);
   }
-  // Leaves `o` empty (inline): its heap block, if any, is taken over.
+  // Leaves `o` empty (inline): its heap block, if any, is taken over. Expects this
+  // vector inline. Inline elements are copied as the whole fixed-size array: a few
+  // vector moves, where a copy of size_ elements was a call into libc's memcpy.
   void take(SmallVector& o) noexcept {
     size_ = o.size_;
-    if (o.heap_) {
-      heap_ = o.heap_;
+    if (o.on_heap()) {
+      data_ = o.data_;
       cap_ = o.cap_;
-      o.heap_ = nullptr;
+      o.data_ = o.inline_;
       o.cap_ = kInline;
     } else {
-      std::memcpy(static_cast<void*>(inline_), o.inline_, size_ * sizeof(T));
+      std::memcpy(static_cast<void*>(inline_), o.inline_, sizeof inline_);
     }
     o.size_ = 0;
   }
 
-  T* heap_ = nullptr;  // null while the elements fit inline
+  T* data_ = inline_;  // inline_ while the elements fit there, else a malloc'd block
   std::uint32_t size_ = 0;
   std::uint32_t cap_ = kInline;
   T inline_[kInline];
