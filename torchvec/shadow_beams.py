@@ -215,18 +215,22 @@ def _empty(dtype=torch.float64) -> LightPolygons:
 
 
 def _shift_pieces(prov: torch.Tensor, pieces_before: int) -> torch.Tensor:
-    """Add ``pieces_before`` to every piece index in provenance rows (chunk -> global)."""
+    """Add ``pieces_before`` to every piece index in provenance rows (chunk -> global).
+
+    Dense adds of 0/1 columns: boolean-indexed adds (a gather and a scatter each) took
+    1.4x as long over a 512^2 render's 7.2M rows."""
     if pieces_before == 0 or prov.shape[0] == 0:
         return prov
-    prov = prov.clone()
     kind = prov[:, 0]
-    prov[kind == TRIANGLE_VERTEX, 1] += pieces_before
+    crossing = kind == CROSSING
+    out = prov.clone()
+    out[:, 1].add_((kind == TRIANGLE_VERTEX).to(torch.int64), alpha=pieces_before)
     for col in (1, 4):
         t = prov[:, col]
-        crossing = kind == CROSSING
-        prov[crossing & ((t == TRIANGLE_EDGE) | (t == PENETRATION)), col + 1] += pieces_before
-        prov[crossing & (t == PENETRATION), col + 2] += pieces_before
-    return prov
+        penetration = crossing & (t == PENETRATION)
+        out[:, col + 1].add_((penetration | (crossing & (t == TRIANGLE_EDGE))).to(torch.int64), alpha=pieces_before)
+        out[:, col + 2].add_(penetration.to(torch.int64), alpha=pieces_before)
+    return out
 
 
 # True: each beam queries the scene BVH from C++ (SceneBVH's shadow_beam_polygons), which

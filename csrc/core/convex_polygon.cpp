@@ -84,8 +84,8 @@ void convex_hull(Ring& r) {
     for (std::size_t e = 0; e < n; ++e) {
       const Point& p = r[e].p;
       const Point& q = r[(e + 1) % n].p;
-      const double dp = std::fabs(double(cross(u, w, p))) / len;
-      const double dq = std::fabs(double(cross(u, w, q))) / len;
+      const double dp = std::fabs(as_double(cross(u, w, p))) / len;
+      const double dq = std::fabs(as_double(cross(u, w, q))) / len;
       const double d = std::max(dp, dq);
       const double l2 = double(q.x - p.x) * double(q.x - p.x) + double(q.y - p.y) * double(q.y - p.y);
       if (d <= 4.0 && l2 > along_len) {

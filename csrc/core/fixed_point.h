@@ -60,6 +60,14 @@ inline i128 cross(const Point& a, const Point& b, const Point& c) {
   return i128(b.x - a.x) * i128(c.y - a.y) - i128(b.y - a.y) * i128(c.x - a.x);
 }
 
+// double(v), rounded as the plain conversion rounds, without its libgcc call
+// (__floattidf, 0.6% of a shadow-beam pass) when v fits in 64 bits, as the cross
+// products of nearby points nearly always do.
+inline double as_double(i128 v) {
+  const i64 low = i64(v);
+  return i128(low) == v ? double(low) : double(v);
+}
+
 inline int sign(i128 v) { return (v > 0) - (v < 0); }
 inline int orient(const Point& a, const Point& b, const Point& c) { return sign(cross(a, b, c)); }
 

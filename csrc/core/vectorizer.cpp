@@ -433,7 +433,7 @@ bool Vectorizer::ideal_sides(const Ring& r, const Point& a, const Point& b, std:
       const double dx = double(b.x - a.x), dy = double(b.y - a.y);
       unit = std::sqrt(dx * dx + dy * dy);
     }
-    return std::fabs(double(cross(a, b, x))) <= units * unit;
+    return std::fabs(as_double(cross(a, b, x))) <= units * unit;
   };
   const std::size_t n = r.size();
   bool touched = false;
@@ -1179,7 +1179,7 @@ bool Vectorizer::cut_along(std::int64_t t64, int e) {
       } else {
         const double dx = double(h1.x - h0.x), dy = double(h1.y - h0.y);
         const double reach = kGrazeUnits * std::sqrt(dx * dx + dy * dy);  // hypot's care for overflow is not needed
-        apart = double(ca) <= reach && double(cb) <= reach;
+        apart = as_double(ca) <= reach && as_double(cb) <= reach;
       }
     }
     if (apart || classify_against(host.ring, a, b, line, w_.s, w_.c) != 0) continue;
