@@ -24,7 +24,7 @@ beam divide by the beams made without boxes in every mode.
 For each case, path and thread count (OMP_NUM_THREADS=1 and 2, one subprocess each, since the
 OpenMP team size is fixed at start-up) it reports the best of ``--repeats`` runs: wall and
 CPU (process_time, all threads) microseconds per beam of the whole call, the part spent in
-the discrete C++ stages (``_run_engine``: beam set-up, frustum query, engine) and the rest
+the discrete C++ stages (``_engine_chunks``: beam set-up, frustum query, engine) and the rest
 (rebuild of the directions from provenance, horizon clip), plus candidates per beam
 (frustum-query hits), beams, polygons per point.
 
@@ -131,16 +131,20 @@ def _worker(args) -> dict:
 
     torch.set_num_threads(int(os.environ.get("OMP_NUM_THREADS", "1")))
     engine_time = [0.0, 0.0]
-    inner = sb._run_engine
+    inner = sb._engine_chunks
 
-    def timed(*a, **k):
-        w0, c0 = time.perf_counter(), time.process_time()
-        r = inner(*a, **k)
-        engine_time[0] += time.perf_counter() - w0
-        engine_time[1] += time.process_time() - c0
-        return r
+    def timed(*a, **k):  # the time spent producing each chunk's table, not consuming it
+        chunks = inner(*a, **k)
+        while True:
+            w0, c0 = time.perf_counter(), time.process_time()
+            t = next(chunks, None)
+            engine_time[0] += time.perf_counter() - w0
+            engine_time[1] += time.process_time() - c0
+            if t is None:
+                return
+            yield t
 
-    sb._run_engine = timed
+    sb._engine_chunks = timed
     out = {}
     for case in args.cases:
         tris, emitter, pts, nrm, own = shading_points(case, args.points)

@@ -239,14 +239,14 @@ def test_render_with_and_without_boxes_agrees(monkeypatch):
     import torchvec.shadow_beams as sb
 
     beams = []
-    engine = sb._run_engine
+    chunks = sb._engine_chunks
 
     def counting(*args, **kw):
-        t = engine(*args, **kw)
-        beams.append(0 if t is None else t["point"].shape[0])
-        return t
+        for t in chunks(*args, **kw):
+            beams.append(t["point"].shape[0])
+            yield t
 
-    monkeypatch.setattr(sb, "_run_engine", counting)
+    monkeypatch.setattr(sb, "_engine_chunks", counting)
     with_boxes = run()
     made_with = sum(beams)
     beams.clear()

@@ -250,12 +250,14 @@ def _set_up_chunks(tri_d, emitter, pts_d, nrm_d, own_face, interior_boxes, chunk
                                                                  interior_boxes)
 
 
-def _run_engine(tri_d, emitter, pts_d, nrm_d, own_face, bvh, subtract=True, closed=None, neighbors=None,
-                interior_boxes=None):
-    """The C++ stages over chunks of points; returns the concatenated tables."""
-    out = {k: [] for k in ("point", "light", "frame", "window", "hull", "hull_size", "near", "dirs", "offsets", "pbeam", "face", "prov",
-                           "pieces", "piece_beam")}
-    num_beams = num_pieces = num_verts = 0
+_ENGINE_KEYS = ("point", "light", "frame", "window", "hull", "hull_size", "near", "dirs", "offsets", "pbeam", "face", "prov",
+               "pieces", "piece_beam")
+
+
+def _engine_chunks(tri_d, emitter, pts_d, nrm_d, own_face, bvh, subtract=True, closed=None, neighbors=None,
+                   interior_boxes=None):
+    """The C++ stages per chunk of points: one table per chunk that makes beams, its point
+    indices global, its beam, piece and vertex indices (and offsets, from 0) its own."""
     chunk = _POINTS_PER_TRACED_CHUNK if _BEAMS_QUERY_THE_TREE else _POINTS_PER_CHUNK
     for s0, p, n, o, beams in _set_up_chunks(tri_d, emitter, pts_d, nrm_d, own_face, interior_boxes, chunk):
         point, light, frame, window, hull, hull_size, near, far, corners = beams
@@ -274,27 +276,31 @@ def _run_engine(tri_d, emitter, pts_d, nrm_d, own_face, bvh, subtract=True, clos
             dirs, offsets, pbeam, face, prov, pieces, piece_beam = torch.ops.torchvec.shadow_beam_polygons(
                 tri_d, emitter, p, n, o, point, light, frame, window, hull, hull_size, near, hits.offsets, hits.indices,
                 subtract, closed, neighbors, far, interior_boxes)
-        out["point"].append(point + s0)
-        out["light"].append(light)
-        out["frame"].append(frame)
-        out["window"].append(window)
-        out["hull"].append(hull)
-        out["hull_size"].append(hull_size)
-        out["near"].append(near)
-        out["dirs"].append(dirs)
-        out["offsets"].append(offsets[1:] + num_verts)
-        out["pbeam"].append(pbeam + num_beams)
-        out["face"].append(face)
-        out["prov"].append(_shift_pieces(prov, num_pieces))
-        out["pieces"].append(pieces)
-        out["piece_beam"].append(piece_beam + num_beams)
-        num_beams += point.shape[0]
-        num_pieces += pieces.shape[0]
-        num_verts += dirs.shape[0]
         progress.advance(p.shape[0])  # a render's progress (torchvec.progress), if one is reported
+        yield dict(zip(_ENGINE_KEYS, (point + s0, light, frame, window, hull, hull_size, near, dirs, offsets, pbeam, face,
+                                     prov, pieces, piece_beam)))
+
+
+def _run_engine(tri_d, emitter, pts_d, nrm_d, own_face, bvh, subtract=True, closed=None, neighbors=None,
+                interior_boxes=None):
+    """The C++ stages over all points: the chunks' tables concatenated, indices shifted to
+    the whole (None when no beam is made). The renderer works chunk by chunk instead
+    (visible_light_polygons); tests and the torch reference read the whole table."""
+    out = {k: [] for k in _ENGINE_KEYS}
+    num_beams = num_pieces = num_verts = 0
+    for t in _engine_chunks(tri_d, emitter, pts_d, nrm_d, own_face, bvh, subtract, closed, neighbors,
+                            interior_boxes):
+        for k in ("point", "light", "frame", "window", "hull", "hull_size", "near", "dirs", "face", "pieces"):
+            out[k].append(t[k])
+        out["offsets"].append(t["offsets"][1:] + num_verts)
+        out["pbeam"].append(t["pbeam"] + num_beams)
+        out["prov"].append(_shift_pieces(t["prov"], num_pieces))
+        out["piece_beam"].append(t["piece_beam"] + num_beams)
+        num_beams += t["point"].shape[0]
+        num_pieces += t["pieces"].shape[0]
+        num_verts += t["dirs"].shape[0]
     if num_beams == 0:
         return None
-    # One chunk: its tables as they are (a copy of each cost 0.3-0.6 s at 512^2).
     cat = {k: v[0] if len(v) == 1 else torch.cat(v) for k, v in out.items()}
     cat["offsets"] = torch.cat([torch.zeros(1, dtype=torch.int64), cat["offsets"]])
     return cat
@@ -647,10 +653,23 @@ def visible_light_polygons(triangles, emitter, points, normals, own_face, bvh=No
         return _empty()
     tri_d = tri.detach().contiguous()
     bvh, closed, neighbors, interior_boxes = _optional_tables(tri_d, bvh, closed, neighbors, interior_boxes)
-    t = _run_engine(tri_d, emitter, pts.detach().contiguous(), nrm.detach().contiguous(), own_face, bvh, bool(subtract),
-                    closed, neighbors, interior_boxes)
-    if t is None or t["pbeam"].shape[0] == 0:
+    # Chunk by chunk: no concatenated engine table (a copy of each of its columns, and a
+    # shift of the pieces named in provenance, cost 0.4 s of a 512^2 render's forward),
+    # and the peak memory of one chunk's table.
+    parts = [_chunk_polygons(tri, pts, nrm, t)
+             for t in _engine_chunks(tri_d, emitter, pts.detach().contiguous(), nrm.detach().contiguous(), own_face, bvh,
+                                     bool(subtract), closed, neighbors, interior_boxes)
+             if t["pbeam"].shape[0] > 0]
+    if not parts:
         return _empty()
+    dirs, counts, point, face = parts[0] if len(parts) == 1 else (torch.cat(c) for c in zip(*parts))
+    offsets = torch.cat([torch.zeros(1, dtype=torch.int64), torch.cumsum(counts, 0)])
+    return LightPolygons(dirs, offsets, point, face, emitter[face])  # unit: _directions' and the clip's
+
+
+def _chunk_polygons(tri, pts, nrm, t):
+    """One engine table's light polygons, clipped to their points' horizons: unit
+    directions ``[V, 3]`` (differentiable), vertex counts, point and face per polygon."""
     dirs = _directions(tri, pts, t)
     offsets = t["offsets"]
     counts = offsets[1:] - offsets[:-1]
@@ -664,8 +683,7 @@ def visible_light_polygons(triangles, emitter, points, normals, own_face, bvh=No
         vkeep = torch.repeat_interleave(keep, counts)
         dirs = dirs[vkeep]
         counts, point, face = counts[keep], point[keep], face[keep]
-        offsets = torch.cat([torch.zeros(1, dtype=torch.int64), torch.cumsum(counts, 0)])
-    return LightPolygons(dirs, offsets, point, face, emitter[face])  # unit: _directions' and the clip's
+    return dirs, counts, point, face
 
 
 def _optional_tables(tri_d, bvh, closed, neighbors, interior_boxes):
