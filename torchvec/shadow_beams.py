@@ -380,7 +380,9 @@ class _ShadowDirections(torch.autograd.Function):
         piece_dirs, win_dirs, raw, sines = torch.ops.torchvec.shadow_beam_directions(
             tri.detach().contiguous(), pts.detach().contiguous(), *tables)
         ctx.save_for_backward(tri, pts, piece_dirs, win_dirs, *tables)
-        ctx.finite = torch.isfinite(raw).all(1)  # rows the torch fallback rebuilds
+        # Rows the torch fallback rebuilds; only a backward reads them (none when neither
+        # input needs a gradient).
+        ctx.finite = torch.isfinite(raw).all(1) if any(ctx.needs_input_grad[:2]) else None
         ctx.mark_non_differentiable(win_dirs, sines)
         return piece_dirs, win_dirs, raw, sines
 
@@ -468,10 +470,15 @@ def _directions(tri, pts, t) -> torch.Tensor:
                 f"{int((~on_planes).sum())} of {prov.shape[0]} light-polygon vertices do not lie on the planes their "
                 "provenance names; using the engine's directions there, without gradient",
                 ProvenanceMismatchWarning, stacklevel=3)
-        # Suspect rows masked before normalising: their non-finite values must not reach
-        # backward (rows are independent: the others keep their values).
-        good = _unit(torch.where(suspect.unsqueeze(1), torch.ones_like(raw), raw))
-        out = torch.where(suspect.unsqueeze(1), engine, good)
+        if grad:
+            # Suspect rows masked before normalising: their non-finite values must not reach
+            # backward (rows are independent: the others keep their values).
+            good = _unit(torch.where(suspect.unsqueeze(1), torch.ones_like(raw), raw))
+            out = torch.where(suspect.unsqueeze(1), engine, good)
+        else:
+            # No backward: the suspect rows (`rows`) take the engine's directions in place of
+            # a second pass over all rows (0.1 s of a 512^2 forward).
+            out = rebuilt.index_put((rows,), engine[rows])
         slide[rows[on_planes]] = True
     if grad and bool(slide.any()):
         rows = slide.nonzero().squeeze(1)
