@@ -434,14 +434,16 @@ def _directions(tri, pts, t) -> torch.Tensor:
         tri, pts, t["point"], t["frame"], t["window"], t["hull"], t["hull_size"], t["near"], t["pieces"],
         t["piece_beam"], prov, vbeam)
     sines = [plane_sines] if grad else None
-    rebuilt = _unit(raw)
+    # The check reads detached rows; the differentiable normalisation is made once, below,
+    # of whichever rows it leaves (a second one held 350 MB of a 512^2 render's graph).
+    rebuilt = _unit(raw.detach())
     engine = _unit(t["dirs"])
     half = t["window"][vbeam, 2:].amax(1)
     tol = _REBUILD_TOLERANCE * half.clamp_min(1e-3)
-    err = (rebuilt.detach() - engine).abs().amax(1)
+    err = (rebuilt - engine).abs().amax(1)
     suspect = ~(err <= tol)  # NaN is suspect too
     slide = _grazing_crossings(prov, sines[0], t, tri) if grad else torch.zeros_like(suspect)
-    out = rebuilt
+    out = None
     if bool(suspect.any()):
         # Correct but ill-conditioned crossings still lie on both named planes: no warning.
         rows = suspect.nonzero().squeeze(1)
@@ -474,12 +476,12 @@ def _directions(tri, pts, t) -> torch.Tensor:
             # Suspect rows masked before normalising: their non-finite values must not reach
             # backward (rows are independent: the others keep their values).
             good = _unit(torch.where(suspect.unsqueeze(1), torch.ones_like(raw), raw))
-            out = torch.where(suspect.unsqueeze(1), engine, good)
         else:
-            # No backward: the suspect rows (`rows`) take the engine's directions in place of
-            # a second pass over all rows (0.1 s of a 512^2 forward).
-            out = rebuilt.index_put((rows,), engine[rows])
+            good = rebuilt  # no backward: the rows already normalised serve
+        out = good.index_put((rows,), engine[rows])  # `rows`: the suspect ones
         slide[rows[on_planes]] = True
+    if out is None:
+        out = _unit(raw) if grad else rebuilt
     if grad and bool(slide.any()):
         rows = slide.nonzero().squeeze(1)
         out = out.index_put((rows,), _across_planes(out[rows].detach(), prov[rows], vbeam[rows], piece_dirs, win_dirs,
