@@ -44,6 +44,27 @@ def test_tensors_kept_so_gradients_reach_them():
     assert m.material.face_albedo(2) is alb
 
 
+def test_triangle_gradients_do_not_change_between_runs():
+    # Every vertex shared by many faces, float32, two threads: a gather whose backward adds
+    # with atomics across threads (vertices[faces]) sums in a different order each run.
+    gen = torch.Generator().manual_seed(0)
+    faces = torch.randint(0, 5000, (200_000, 3), generator=gen)
+    grad = torch.randn(200_000, 3, 3, generator=gen)
+    mesh = Mesh(torch.rand(5000, 3, generator=gen).requires_grad_(), faces, Diffuse((0.5, 0.5, 0.5)))
+    threads = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        grads = []
+        for _ in range(4):
+            mesh.vertices.grad = None
+            mesh.triangles().backward(grad)
+            grads.append(mesh.vertices.grad.clone())
+    finally:
+        torch.set_num_threads(threads)
+    assert all(torch.equal(grads[0], g) for g in grads[1:])
+    assert torch.allclose(grads[0], torch.zeros(5000, 3).index_add_(0, faces.reshape(-1), grad.reshape(-1, 3)))
+
+
 def test_float_dtype_and_face_offsets():
     a = Mesh(TRI_V, TRI_F, name="a")
     b = Mesh(TRI_V[:3], TRI_F[:1], name="b")

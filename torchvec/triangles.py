@@ -80,8 +80,12 @@ class TriangleSet:
         return self._faces.shape[0]
 
     def triangles(self) -> torch.Tensor:
-        """World-space triangles ``[F, 3, 3]`` (differentiable gather of ``vertices``)."""
-        return self._vertices[self._faces]
+        """World-space triangles ``[F, 3, 3]`` (differentiable gather of ``vertices``).
+
+        index_select, not ``vertices[faces]``: its backward sums each vertex's face
+        gradients in face order (index_add), where indexing's (index_put with accumulate)
+        adds them with atomics across threads, so that gradients changed from run to run."""
+        return self._vertices.index_select(0, self._faces.reshape(-1)).view(-1, 3, 3)
 
     def face_normals(self) -> torch.Tensor:
         """Unnormalised front normals ``(v1 - v0) x (v2 - v0)``, ``[F, 3]``, differentiable."""
