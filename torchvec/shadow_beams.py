@@ -379,7 +379,9 @@ class _ShadowDirections(torch.autograd.Function):
     def forward(ctx, tri, pts, *tables):
         piece_dirs, win_dirs, raw, sines = torch.ops.torchvec.shadow_beam_directions(
             tri.detach().contiguous(), pts.detach().contiguous(), *tables)
-        ctx.save_for_backward(tri, pts, piece_dirs, win_dirs, *tables)
+        # Piece and window directions are made again in backward rather than kept: 430 MB
+        # of a 512^2 render's graph, for a pass that takes a tenth of its backward.
+        ctx.save_for_backward(tri, pts, *tables)
         # Rows the torch fallback rebuilds; only a backward reads them (none when neither
         # input needs a gradient).
         ctx.finite = torch.isfinite(raw).all(1) if any(ctx.needs_input_grad[:2]) else None
@@ -388,14 +390,18 @@ class _ShadowDirections(torch.autograd.Function):
 
     @staticmethod
     def backward(ctx, grad_pieces, grad_win, grad_raw, grad_sines):
-        tri, pts, piece_dirs, win_dirs, *tables = ctx.saved_tensors
-        grad_pieces = torch.zeros_like(piece_dirs) if grad_pieces is None else grad_pieces.contiguous()
+        tri, pts, *tables = ctx.saved_tensors
+        num_pieces = tables[6].shape[0]
+        grad_pieces = (torch.zeros(num_pieces, 3, 3, dtype=torch.float64) if grad_pieces is None
+                       else grad_pieces.contiguous())
         provenance = tables[-2]
         grad_raw = torch.zeros(provenance.shape[0], 3, dtype=torch.float64) if grad_raw is None else grad_raw.contiguous()
         if torch.is_grad_enabled():
             return _ShadowDirections._differentiable_backward(tri, pts, tables, grad_pieces, grad_raw, ctx.finite)
+        tri_d, pts_d = tri.detach().contiguous(), pts.detach().contiguous()
+        piece_dirs, win_dirs, _, _ = torch.ops.torchvec.shadow_beam_directions(tri_d, pts_d, *tables)
         g_tri, g_pts = torch.ops.torchvec.shadow_beam_directions_backward(
-            grad_pieces, grad_raw, piece_dirs, win_dirs, tri.detach().contiguous(), pts.detach().contiguous(), *tables)
+            grad_pieces, grad_raw, piece_dirs, win_dirs, tri_d, pts_d, *tables)
         return (g_tri, g_pts) + (None,) * len(tables)
 
     @staticmethod
