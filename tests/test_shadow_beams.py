@@ -215,6 +215,19 @@ def test_unit_rows_first_and_second_derivatives():
     assert torch.autograd.gradgradcheck(_unit, (d,))
 
 
+def test_gathered_dot_first_and_second_derivatives():
+    from torchvec.shadow_beams import _gathered_dot
+
+    gen = torch.Generator().manual_seed(3)
+    a = torch.randn(7, 3, dtype=F64, generator=gen, requires_grad=True)
+    b = torch.randn(3, 3, dtype=F64, generator=gen, requires_grad=True)
+    index = torch.tensor([0, 2, 2, 1, 0, 2, 2])  # rows of b named several times
+    assert torch.equal(_gathered_dot(a, b, index), (a * b[index]).sum(-1))
+    assert torch.autograd.gradcheck(_gathered_dot, (a, b, index))
+    assert torch.autograd.gradgradcheck(_gathered_dot, (a, b, index))
+    assert torch.autograd.gradcheck(lambda x: _gathered_dot(x, b.detach(), index), (a,))  # b constant
+
+
 def test_straight_edge_penumbra_closed_form():
     # Light [-1,1]^2 at z = 2 facing down; an occluding half-plane x < 0 at z = 1. From the
     # ground point (x, y), the visible light is x_l > -x: a rectangle in closed form.

@@ -346,18 +346,23 @@ class _UnitRows(torch.autograd.Function):
     """``d / |d|`` per row with its backward in one expression, ``(g - y (y . g)) / |d|``:
     autograd's own (the division's two sides, the norm's, the clamp's) took a quarter of a
     512^2 render's backward pass over the light polygons' millions of directions. The
-    backward is made of differentiable ops on the saved input and output, so second
-    derivatives work too."""
+    backward is made of differentiable ops on the saved input, so second derivatives work
+    too. Only the input is kept; the output is made again in backward (one pass, where
+    keeping it held 170 MB of a 512^2 render's graph)."""
+
+    @staticmethod
+    def _rows(d):
+        return d / torch.linalg.vector_norm(d, dim=-1, keepdim=True).clamp_min(1e-300)
 
     @staticmethod
     def forward(ctx, d):
-        y = d / torch.linalg.vector_norm(d, dim=-1, keepdim=True).clamp_min(1e-300)
-        ctx.save_for_backward(d, y)
-        return y
+        ctx.save_for_backward(d)
+        return _UnitRows._rows(d)
 
     @staticmethod
     def backward(ctx, g):
-        d, y = ctx.saved_tensors
+        d, = ctx.saved_tensors
+        y = _UnitRows._rows(d)
         length = (d * y).sum(-1, keepdim=True).clamp_min(1e-300)
         return (g - y * (y * g).sum(-1, keepdim=True)) / length
 
@@ -682,6 +687,33 @@ def visible_light_polygons(triangles, emitter, points, normals, own_face, bvh=No
     return LightPolygons(dirs, offsets, point, face, emitter[face])  # unit: _directions' and the clip's
 
 
+def _gathered_dot(a, b, index):
+    """``(a * b[index]).sum(-1)``, rows of ``a`` dotted with the rows of ``b`` they name."""
+    if (a.requires_grad or b.requires_grad) and torch.is_grad_enabled():
+        return _GatheredDot.apply(a, b, index)
+    return (a * b[index]).sum(-1)
+
+
+class _GatheredDot(torch.autograd.Function):
+    """:func:`_gathered_dot` without keeping the gathered ``b[index]`` for backward (one
+    normal per light-polygon vertex: 170 MB of a 512^2 render's graph); backward gathers it
+    again. Its ops are differentiable, so second derivatives work too."""
+
+    @staticmethod
+    def forward(ctx, a, b, index):
+        ctx.save_for_backward(a, b, index)
+        return (a * b[index]).sum(-1)
+
+    @staticmethod
+    def backward(ctx, g):
+        a, b, index = ctx.saved_tensors
+        g = g.unsqueeze(-1)
+        grad_a = g * b.index_select(0, index) if ctx.needs_input_grad[0] else None
+        grad_b = (torch.zeros_like(b).index_add(0, index, (g * a).to(b.dtype)) if ctx.needs_input_grad[1]
+                  else None)
+        return grad_a, grad_b, None
+
+
 def _chunk_polygons(tri, pts, nrm, t):
     """One engine table's light polygons, clipped to their points' horizons: unit
     directions ``[V, 3]`` (differentiable), vertex counts, point and face per polygon."""
@@ -690,7 +722,7 @@ def _chunk_polygons(tri, pts, nrm, t):
     counts = offsets[1:] - offsets[:-1]
     point = t["point"][t["pbeam"]]
     vpoint = torch.repeat_interleave(point, counts)
-    dirs, offsets, side = _clip_to_horizon(dirs, offsets, (dirs * nrm[vpoint]).sum(-1))  # differentiable: the crossings
+    dirs, offsets, side = _clip_to_horizon(dirs, offsets, _gathered_dot(dirs, nrm, vpoint))  # differentiable: the crossings
     counts = offsets[1:] - offsets[:-1]
     keep = (counts >= 3) & _rises_above_horizon(side.detach(), offsets)
     face = t["face"]
