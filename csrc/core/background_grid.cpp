@@ -14,18 +14,6 @@ void BackgroundGrid::Cells::set(const Box& a, int cells) {
   h = cell_size(a.y1 - a.y0, n);
 }
 
-int BackgroundGrid::Cells::column(i64 x) const {
-  return x < area.x0 ? 0 : int(std::min<i64>((x - area.x0) / w, n - 1));
-}
-
-int BackgroundGrid::Cells::row(i64 y) const {
-  return y < area.y0 ? 0 : int(std::min<i64>((y - area.y0) / h, n - 1));
-}
-
-BackgroundGrid::Cells::Span BackgroundGrid::Cells::span(const Box& b) const {
-  return Span{row(b.y0 - kMargin), row(b.y1 + kMargin), column(b.x0 - kMargin), column(b.x1 + kMargin)};
-}
-
 void BackgroundGrid::reset(const Box& area, int cells, int cover_cells) {
   grid_.set(area, cells);
   cover_grid_.set(area, cover_cells);

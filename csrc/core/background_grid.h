@@ -68,13 +68,17 @@ class BackgroundGrid {
     int n = 1;
     i64 w = 1, h = 1;
     void set(const Box& a, int cells);
-    int column(i64 x) const;
-    int row(i64 y) const;
+    // Inline: a query box's span is two divisions, called a few hundred thousand times
+    // per big beam (as out-of-line calls they were 3.5% of a 25k-triangle beam).
+    int column(i64 x) const { return x < area.x0 ? 0 : int(std::min<i64>((x - area.x0) / w, n - 1)); }
+    int row(i64 y) const { return y < area.y0 ? 0 : int(std::min<i64>((y - area.y0) / h, n - 1)); }
     // The rows r0..r1 and columns c0..c1 of the cells that `b`, grown by kMargin, meets.
     struct Span {
       int r0, r1, c0, c1;
     };
-    Span span(const Box& b) const;
+    Span span(const Box& b) const {
+      return Span{row(b.y0 - kMargin), row(b.y1 + kMargin), column(b.x0 - kMargin), column(b.x1 + kMargin)};
+    }
   };
   // Whether the depth bound of every cell under `box` is in front of `zmin`.
   bool cover_in_front(const Box& box, double zmin) const;
