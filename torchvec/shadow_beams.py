@@ -367,10 +367,6 @@ class _UnitRows(torch.autograd.Function):
         return (g - y * (y * g).sum(-1, keepdim=True)) / length
 
 
-# Positions in _ShadowDirections' tables of "pieces" and "prov".
-_NARROWED = (6, 8)
-
-
 class _ShadowDirections(torch.autograd.Function):
     """Piece-corner, window-corner and vertex directions of a beam table from provenance
     (``csrc/core/shadow_directions.h``), differentiable in the triangles and points: the
@@ -382,7 +378,11 @@ class _ShadowDirections(torch.autograd.Function):
     double-vjp trick or second derivatives), the backward differentiates the torch
     reference instead, to any order."""
 
+    # The op's tables after the triangles and points: these, then provenance and each
+    # vertex's beam (one row per vertex).
     _TABLE_KEYS = ("point", "frame", "window", "hull", "hull_size", "near", "pieces", "piece_beam")
+    _PIECES, _PROV = _TABLE_KEYS.index("pieces"), len(_TABLE_KEYS)
+    _NARROWED = (_PIECES, _PROV)  # kept as int32 for backward
 
     @staticmethod
     def forward(ctx, tri, pts, *tables):
@@ -392,7 +392,8 @@ class _ShadowDirections(torch.autograd.Function):
         # of a 512^2 render's graph, for a pass that takes a tenth of its backward.
         # The two int64 tables of one row per vertex / piece are kept as int32 (their values
         # are face, piece and edge numbers): 270 MB less of a 512^2 render's graph.
-        ctx.save_for_backward(tri, pts, *(x.to(torch.int32) if k in _NARROWED else x for k, x in enumerate(tables)))
+        ctx.save_for_backward(tri, pts, *(x.to(torch.int32) if k in _ShadowDirections._NARROWED else x
+                                          for k, x in enumerate(tables)))
         # Rows the torch fallback rebuilds; only a backward reads them (none when neither
         # input needs a gradient).
         ctx.finite = torch.isfinite(raw).all(1) if any(ctx.needs_input_grad[:2]) else None
@@ -402,11 +403,11 @@ class _ShadowDirections(torch.autograd.Function):
     @staticmethod
     def backward(ctx, grad_pieces, grad_win, grad_raw, grad_sines):
         tri, pts, *tables = ctx.saved_tensors
-        tables = [x.to(torch.int64) if k in _NARROWED else x for k, x in enumerate(tables)]
-        num_pieces = tables[6].shape[0]
+        tables = [x.to(torch.int64) if k in _ShadowDirections._NARROWED else x for k, x in enumerate(tables)]
+        num_pieces = tables[_ShadowDirections._PIECES].shape[0]
         grad_pieces = (torch.zeros(num_pieces, 3, 3, dtype=torch.float64) if grad_pieces is None
                        else grad_pieces.contiguous())
-        provenance = tables[-2]
+        provenance = tables[_ShadowDirections._PROV]
         grad_raw = torch.zeros(provenance.shape[0], 3, dtype=torch.float64) if grad_raw is None else grad_raw.contiguous()
         if torch.is_grad_enabled():
             return _ShadowDirections._differentiable_backward(tri, pts, tables, grad_pieces, grad_raw, ctx.finite)
@@ -420,8 +421,9 @@ class _ShadowDirections(torch.autograd.Function):
     def _differentiable_backward(tri, pts, tables, grad_pieces, grad_raw, finite):
         from .shadow_directions_reference import piece_directions, rebuild, window_directions
 
-        t = dict(zip(_ShadowDirections._TABLE_KEYS, tables[:8]))
-        prov, vbeam = tables[8], tables[9]
+        keys = _ShadowDirections._TABLE_KEYS
+        t = dict(zip(keys, tables[: len(keys)]))
+        prov, vbeam = tables[_ShadowDirections._PROV], tables[_ShadowDirections._PROV + 1]
         inputs = [x for x in (tri, pts) if x.requires_grad]
         if not inputs:
             return (None, None) + (None,) * len(tables)
@@ -452,9 +454,8 @@ def _directions(tri, pts, t) -> torch.Tensor:
         tri, pts, t["point"], t["frame"], t["window"], t["hull"], t["hull_size"], t["near"], t["pieces"],
         t["piece_beam"], prov, vbeam)
     sines = [plane_sines] if grad else None
-    # The check reads detached rows; the differentiable normalisation is made once, below,
-    # of whichever rows it leaves (a second one held 350 MB of a 512^2 render's graph).
-    rebuilt = _unit(raw.detach())
+    unit_raw = _unit(raw)  # the output unless rows are suspect (differentiable with `grad`)
+    rebuilt = unit_raw.detach()
     engine = _unit(t["dirs"])
     half = t["window"][vbeam, 2:].amax(1)
     tol = _REBUILD_TOLERANCE * half.clamp_min(1e-3)
@@ -499,7 +500,7 @@ def _directions(tri, pts, t) -> torch.Tensor:
         out = good.index_put((rows,), engine[rows])  # `rows`: the suspect ones
         slide[rows[on_planes]] = True
     if out is None:
-        out = _unit(raw) if grad else rebuilt
+        out = unit_raw
     if grad and bool(slide.any()):
         rows = slide.nonzero().squeeze(1)
         out = out.index_put((rows,), _across_planes(out[rows].detach(), prov[rows], vbeam[rows], piece_dirs, win_dirs,
