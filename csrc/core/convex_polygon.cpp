@@ -30,8 +30,10 @@ Box bounds(const Ring& r) {
 
 int classify(const Ring& r, const Point& a, const Point& b, std::vector<int>& s, std::vector<i128>& c) {
   const std::size_t n = r.size();
-  s.resize(n);
-  c.resize(n);
+  // Only the first n entries are read: grown, never shrunk (resizing to each ring's size
+  // zero-filled the growth, 1.6% of a big beam's instructions).
+  if (s.size() < n) s.resize(n);
+  if (c.size() < n) c.resize(n);
   bool any_left = false, any_right = false;
   for (std::size_t i = 0; i < n; ++i) {
     c[i] = cross(a, b, r[i].p);

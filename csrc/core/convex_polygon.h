@@ -36,7 +36,8 @@ Box bounds(const Ring& r);
 bool make_convex(Ring& r);
 
 // Which side of the directed line a -> b the polygon lies on: +1 all left (touching
-// allowed), -1 all right, 0 the line cuts its interior. `s` receives per-vertex signs.
+// allowed), -1 all right, 0 the line cuts its interior. `s` receives per-vertex signs and
+// `c` the exact cross products cross(a, b, vertex), in their first r.size() entries.
 int classify(const Ring& r, const Point& a, const Point& b, std::vector<int>& s, std::vector<i128>& c);
 
 // Split `in` (cut by a -> b, see classify) into its left and right parts. `cut_line` is

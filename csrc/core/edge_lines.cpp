@@ -2,6 +2,7 @@
 // their endpoints' exact coordinates.
 #include "edge_lines.h"
 
+#include <algorithm>
 #include <cmath>
 #include <cstring>
 
@@ -46,6 +47,19 @@ void EdgeLines::reset(const double* tri, std::int64_t n, const std::vector<Point
   tri_ = tri;
   n_ = n;
   window_ = &window;
+  window_is_box_ = window.size() == 4;
+  for (std::size_t w = 0; w < window.size() && window_is_box_; ++w) {
+    const Point& c = window[w];
+    const Point& d = window[(w + 1) % window.size()];
+    window_is_box_ = (c.x == d.x) != (c.y == d.y);  // axis-parallel, not degenerate
+  }
+  if (window_is_box_) {
+    window_lo_ = window_hi_ = window[0];
+    for (const Point& c : window) {
+      window_lo_ = Point{std::min(window_lo_.x, c.x), std::min(window_lo_.y, c.y)};
+      window_hi_ = Point{std::max(window_hi_.x, c.x), std::max(window_hi_.y, c.y)};
+    }
+  }
   canon_.assign(std::size_t(3 * n), -1);
   live_ = 0;
   if (++epoch_ == 0) {  // wrapped: every slot would look live again
@@ -100,7 +114,11 @@ std::int32_t EdgeLines::classify(std::int32_t line) {
     const Point a{to_fixed(p[0]), to_fixed(p[1])}, b{to_fixed(q[0]), to_fixed(q[1])};
     const std::vector<Point>& window = *window_;
     const int k = int(window.size());
-    for (int w = 0; w < k && a != b; ++w) {
+    auto strictly_inside = [&](const Point& u) {
+      return u.x > window_lo_.x && u.x < window_hi_.x && u.y > window_lo_.y && u.y < window_hi_.y;
+    };
+    const bool on_no_window_line = window_is_box_ && (strictly_inside(a) || strictly_inside(b));
+    for (int w = 0; w < k && a != b && !on_no_window_line; ++w) {
       const Point& c = window[w];
       const Point& d = window[(w + 1) % k];
       if (on_line(c, d, a) && on_line(c, d, b)) return canon = std::int32_t(3 * n_ + w);

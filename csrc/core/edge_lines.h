@@ -50,6 +50,10 @@ class EdgeLines {
   const double* tri_ = nullptr;
   std::int64_t n_ = 0;
   const std::vector<Point>* window_ = nullptr;
+  // The window is the axis-aligned rectangle window_box_: its edges' lines are
+  // x = x0, x = x1, y = y0, y = y1, so a point strictly inside lies on none of them.
+  bool window_is_box_ = false;
+  Point window_lo_{0, 0}, window_hi_{0, 0};
   BigVector<std::int32_t> canon_;  // [3n], -1 until asked for
   BigVector<Slot> slots_;
   std::size_t live_ = 0;

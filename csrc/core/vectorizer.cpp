@@ -428,13 +428,17 @@ bool Vectorizer::ideal_sides(const Ring& r, const Point& a, const Point& b, std:
   constexpr double kCollinearUnits = 16.0, kMoveUnits = 64.0;
   // |b - a|, computed on first use: most calls cross no triangle edge and need none.
   double unit = -1.0;
-  auto near_cut = [&](const Point& x, double units) {
+  auto near_cut_cross = [&](i128 cross_ab, double units) {
     if (unit < 0.0) {
       const double dx = double(b.x - a.x), dy = double(b.y - a.y);
       unit = std::sqrt(dx * dx + dy * dy);
     }
-    return std::fabs(as_double(cross(a, b, x))) <= units * unit;
+    return std::fabs(as_double(cross_ab)) <= units * unit;
   };
+  auto near_cut = [&](const Point& x, double units) { return near_cut_cross(cross(a, b, x), units); };
+  // A vertex v of r whose side is still its own: c[v] is its cross product with the cut
+  // (classify's), so it need not be computed again.
+  auto vertex_near_cut = [&](std::size_t v, double units) { return near_cut_cross(c[v], units); };
   const std::size_t n = r.size();
   bool touched = false;
   for (std::size_t i = 0; i < n; ++i) {
@@ -450,7 +454,7 @@ bool Vectorizer::ideal_sides(const Ring& r, const Point& a, const Point& b, std:
     const i64 bx0 = std::min(p.x, q.x) - kSlack, bx1 = std::max(p.x, q.x) + kSlack;
     const i64 by0 = std::min(p.y, q.y) - kSlack, by1 = std::max(p.y, q.y) + kSlack;
     auto in_box = [&](const Point& m) { return m.x >= bx0 && m.x <= bx1 && m.y >= by0 && m.y <= by1; };
-    if (!in_box(m0) && !in_box(m1) && !near_cut(p, kMoveUnits) && !near_cut(q, kMoveUnits)) continue;
+    if (!in_box(m0) && !in_box(m1) && !vertex_near_cut(i, kMoveUnits) && !vertex_near_cut(j, kMoveUnits)) continue;
     const std::int32_t th = l / 3, eh = l % 3;
     const double* h0 = corner_of(th, eh);
     const double* h1 = corner_of(th, (eh + 1) % 3);
@@ -458,8 +462,8 @@ bool Vectorizer::ideal_sides(const Ring& r, const Point& a, const Point& b, std:
     // Both corners of the edge's line within rounding of the cut: one line (a row of a
     // grid), which no crossing of the two can rebuild. Its ends count as on the cut.
     const Point q0{to_fixed(h0[0]), to_fixed(h0[1])}, q1{to_fixed(h1[0]), to_fixed(h1[1])};
-    if (near_cut(q0, kCollinearUnits) && near_cut(q1, kCollinearUnits) && near_cut(r[i].p, kMoveUnits) &&
-        near_cut(r[j].p, kMoveUnits)) {
+    if (near_cut(q0, kCollinearUnits) && near_cut(q1, kCollinearUnits) && vertex_near_cut(i, kMoveUnits) &&
+        vertex_near_cut(j, kMoveUnits)) {
       s[i] = s[j] = 0;
       c[i] = c[j] = 0;
       touched = true;
@@ -474,7 +478,7 @@ bool Vectorizer::ideal_sides(const Ring& r, const Point& a, const Point& b, std:
     for (const std::size_t v : {i, j}) {
       const i128 t = i128(r[v].p.x - pm.x) * (pf.x - pm.x) + i128(r[v].p.y - pm.y) * (pf.y - pm.y);
       const int ideal = t > 0 ? side_far : (t < 0 ? -side_far : 0);
-      if (s[v] != 0 && s[v] != ideal && near_cut(r[v].p, kMoveUnits)) {
+      if (s[v] != 0 && s[v] != ideal && vertex_near_cut(v, kMoveUnits)) {
         s[v] = 0;
         c[v] = 0;
         touched = true;
