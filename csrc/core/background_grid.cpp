@@ -68,15 +68,12 @@ void BackgroundGrid::for_each_cell(const Ring& ring, F&& f) const {
 }
 
 void BackgroundGrid::add(std::int32_t id, const Ring& ring) {
-  if (std::size_t(id) >= boxes_.size()) {
-    boxes_.resize(std::size_t(id) + 1);
-    generation_.resize(std::size_t(id) + 1, 0);
-    seen_.resize(std::size_t(id) + 1, 0);
-  }
+  if (std::size_t(id) >= listed_.size()) listed_.resize(std::size_t(id) + 1, Listed{0, 0, 0, 0, 0, 0});
   const Box b = bounds(ring);
-  boxes_[id] = b;
-  seen_[id] = 0;
-  const Entry e{id, ++generation_[id]};
+  Listed& l = listed_[std::size_t(id)];
+  l.x0 = std::int32_t(b.x0), l.y0 = std::int32_t(b.y0), l.x1 = std::int32_t(b.x1), l.y1 = std::int32_t(b.y1);
+  l.seen = 0;
+  const Entry e{id, ++l.generation};
   ++count_;
   // Within one cell (as every piece of a window split into cells is), one list is
   // enough: a box that overlaps the polygon holds one of its interior points, which lie
@@ -91,7 +88,7 @@ void BackgroundGrid::add(std::int32_t id, const Ring& ring) {
 }
 
 void BackgroundGrid::remove(std::int32_t id) {
-  ++generation_[id];
+  ++listed_[std::size_t(id)].generation;
   --count_;
 }
 
@@ -110,7 +107,7 @@ void BackgroundGrid::clear_cover() { std::fill(cover_.begin(), cover_.end(), -IN
 
 bool BackgroundGrid::query(const Box& box, double zmin, std::vector<std::int32_t>& out) const {
   if (++epoch_ == 0) {  // wrapped: forget every earlier query
-    std::fill(seen_.begin(), seen_.end(), 0);
+    for (Listed& l : listed_) l.seen = 0;
     epoch_ = 1;
   }
   const Cells& g = grid_;
@@ -121,13 +118,14 @@ bool BackgroundGrid::query(const Box& box, double zmin, std::vector<std::int32_t
       std::vector<Entry>& l = lists_[std::size_t(r) * g.n + c];
       std::size_t keep = 0;
       for (const Entry e : l) {
-        if (generation_[e.id] != e.generation) continue;  // removed since: drop it
+        Listed& p = listed_[std::size_t(e.id)];
+        if (p.generation != e.generation) continue;  // removed since: drop it
         l[keep++] = e;
         if (!one_cell) {
-          if (seen_[e.id] == epoch_) continue;
-          seen_[e.id] = epoch_;
+          if (p.seen == epoch_) continue;
+          p.seen = epoch_;
         }
-        if (boxes_[e.id].overlaps(box)) out.push_back(e.id);
+        if (p.overlaps(box)) out.push_back(e.id);
       }
       l.resize(keep);
     }
@@ -151,7 +149,7 @@ bool BackgroundGrid::meets_nothing(const Box& box, double zmin) const {
   for (int r = r0; r <= r1; ++r) {
     for (int c = c0; c <= c1; ++c) {
       for (const Entry e : lists_[std::size_t(r) * g.n + c])
-        if (generation_[e.id] == e.generation && boxes_[e.id].overlaps(box)) return false;
+        if (listed_[std::size_t(e.id)].generation == e.generation && listed_[std::size_t(e.id)].overlaps(box)) return false;
     }
   }
   return true;

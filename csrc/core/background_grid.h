@@ -91,9 +91,18 @@ class BackgroundGrid {
   // generation; queries drop the stale entries of the cells they read.
   mutable std::vector<std::vector<Entry>> lists_;
   std::vector<double> cover_;                // [cover cell]
-  BigVector<Box> boxes_;                   // by polygon id
-  BigVector<std::uint32_t> generation_;    // by polygon id
-  mutable BigVector<std::uint32_t> seen_;  // by polygon id: last query that met it (scratch)
+  // What a query reads of a listed polygon, by polygon id, in one record: in a big beam
+  // the ids an entry names are at random, and three arrays (box, generation, last query)
+  // were three cache misses per entry checked.
+  struct alignas(32) Listed {
+    // The polygon's box: the uncovered window lies inside the window, so inside
+    // [-2^30, 2^30]^2 (fixed_point.h), and 32 bits hold it exactly.
+    std::int32_t x0, y0, x1, y1;
+    std::uint32_t generation;  // stale entries name an older one
+    std::uint32_t seen;        // last query that met it (scratch)
+    bool overlaps(const Box& b) const { return x0 < b.x1 && b.x0 < x1 && y0 < b.y1 && b.y0 < y1; }
+  };
+  mutable BigVector<Listed> listed_;  // by polygon id
   mutable std::uint32_t epoch_ = 0;
   std::int64_t count_ = 0;
 };
