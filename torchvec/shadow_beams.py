@@ -290,12 +290,10 @@ def _run_engine(tri_d, emitter, pts_d, nrm_d, own_face, bvh, subtract=True, clos
     num_beams = num_pieces = num_verts = 0
     for t in _engine_chunks(tri_d, emitter, pts_d, nrm_d, own_face, bvh, subtract, closed, neighbors,
                             interior_boxes):
-        for k in ("point", "light", "frame", "window", "hull", "hull_size", "near", "dirs", "face", "pieces"):
-            out[k].append(t[k])
-        out["offsets"].append(t["offsets"][1:] + num_verts)
-        out["pbeam"].append(t["pbeam"] + num_beams)
-        out["prov"].append(_shift_pieces(t["prov"], num_pieces))
-        out["piece_beam"].append(t["piece_beam"] + num_beams)
+        shifted = {"offsets": t["offsets"][1:] + num_verts, "pbeam": t["pbeam"] + num_beams,
+                   "prov": _shift_pieces(t["prov"], num_pieces), "piece_beam": t["piece_beam"] + num_beams}
+        for k in _ENGINE_KEYS:
+            out[k].append(shifted.get(k, t[k]))
         num_beams += t["point"].shape[0]
         num_pieces += t["pieces"].shape[0]
         num_verts += t["dirs"].shape[0]
@@ -462,7 +460,7 @@ def _directions(tri, pts, t) -> torch.Tensor:
     err = (rebuilt - engine).abs().amax(1)
     suspect = ~(err <= tol)  # NaN is suspect too
     slide = _grazing_crossings(prov, sines[0], t, tri) if grad else torch.zeros_like(suspect)
-    out = None
+    out = unit_raw
     if bool(suspect.any()):
         # Correct but ill-conditioned crossings still lie on both named planes: no warning.
         rows = suspect.nonzero().squeeze(1)
@@ -499,8 +497,6 @@ def _directions(tri, pts, t) -> torch.Tensor:
             good = rebuilt  # no backward: the rows already normalised serve
         out = good.index_put((rows,), engine[rows])  # `rows`: the suspect ones
         slide[rows[on_planes]] = True
-    if out is None:
-        out = unit_raw
     if grad and bool(slide.any()):
         rows = slide.nonzero().squeeze(1)
         out = out.index_put((rows,), _across_planes(out[rows].detach(), prov[rows], vbeam[rows], piece_dirs, win_dirs,

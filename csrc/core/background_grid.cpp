@@ -148,8 +148,10 @@ bool BackgroundGrid::meets_nothing(const Box& box, double zmin) const {
   const auto [r0, r1, c0, c1] = g.span(box);
   for (int r = r0; r <= r1; ++r) {
     for (int c = c0; c <= c1; ++c) {
-      for (const Entry e : lists_[std::size_t(r) * g.n + c])
-        if (listed_[std::size_t(e.id)].generation == e.generation && listed_[std::size_t(e.id)].overlaps(box)) return false;
+      for (const Entry e : lists_[std::size_t(r) * g.n + c]) {
+        const Listed& p = listed_[std::size_t(e.id)];
+        if (p.generation == e.generation && p.overlaps(box)) return false;
+      }
     }
   }
   return true;

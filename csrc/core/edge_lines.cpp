@@ -2,7 +2,6 @@
 // their endpoints' exact coordinates.
 #include "edge_lines.h"
 
-#include <algorithm>
 #include <cmath>
 #include <cstring>
 
@@ -43,23 +42,12 @@ std::uint64_t hash_of(double x0, double y0, double x1, double y1) {
 
 }  // namespace
 
-void EdgeLines::reset(const double* tri, std::int64_t n, const std::vector<Point>& window) {
+void EdgeLines::reset(const double* tri, std::int64_t n, const std::vector<Point>& window, const Box* box_window) {
   tri_ = tri;
   n_ = n;
   window_ = &window;
-  window_is_box_ = window.size() == 4;
-  for (std::size_t w = 0; w < window.size() && window_is_box_; ++w) {
-    const Point& c = window[w];
-    const Point& d = window[(w + 1) % window.size()];
-    window_is_box_ = (c.x == d.x) != (c.y == d.y);  // axis-parallel, not degenerate
-  }
-  if (window_is_box_) {
-    window_lo_ = window_hi_ = window[0];
-    for (const Point& c : window) {
-      window_lo_ = Point{std::min(window_lo_.x, c.x), std::min(window_lo_.y, c.y)};
-      window_hi_ = Point{std::max(window_hi_.x, c.x), std::max(window_hi_.y, c.y)};
-    }
-  }
+  window_is_box_ = box_window != nullptr;
+  if (box_window) window_box_ = *box_window;
   canon_.assign(std::size_t(3 * n), -1);
   live_ = 0;
   if (++epoch_ == 0) {  // wrapped: every slot would look live again
@@ -115,7 +103,7 @@ std::int32_t EdgeLines::classify(std::int32_t line) {
     const std::vector<Point>& window = *window_;
     const int k = int(window.size());
     auto strictly_inside = [&](const Point& u) {
-      return u.x > window_lo_.x && u.x < window_hi_.x && u.y > window_lo_.y && u.y < window_hi_.y;
+      return u.x > window_box_.x0 && u.x < window_box_.x1 && u.y > window_box_.y0 && u.y < window_box_.y1;
     };
     const bool on_no_window_line = window_is_box_ && (strictly_inside(a) || strictly_inside(b));
     for (int w = 0; w < k && a != b && !on_no_window_line; ++w) {

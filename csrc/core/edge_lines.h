@@ -12,6 +12,7 @@
 #include <vector>
 
 #include "big_vector.h"
+#include "convex_polygon.h"
 #include "fixed_point.h"
 
 namespace tv {
@@ -20,8 +21,9 @@ class EdgeLines {
  public:
   // `tri` is [n][3][3] (x, y, depth); edge e of triangle t (from vertex e to vertex e+1)
   // has line id 3t + e, window edge w (from corner w to corner w+1) has line id 3n + w.
-  // Both arrays must outlive the next reset.
-  void reset(const double* tri, std::int64_t n, const std::vector<Point>& window);
+  // Both arrays must outlive the next reset. `box_window`: the window's box when the
+  // window is that axis-aligned rectangle, else null.
+  void reset(const double* tri, std::int64_t n, const std::vector<Point>& window, const Box* box_window);
   // Fetch what canonical() will read for the edges of triangle t (its table slots are
   // at random: a cache miss each).
   void prefetch(std::int64_t t) const;
@@ -53,7 +55,7 @@ class EdgeLines {
   // The window is the axis-aligned rectangle window_box_: its edges' lines are
   // x = x0, x = x1, y = y0, y = y1, so a point strictly inside lies on none of them.
   bool window_is_box_ = false;
-  Point window_lo_{0, 0}, window_hi_{0, 0};
+  Box window_box_{0, 0, 0, 0};
   BigVector<std::int32_t> canon_;  // [3n], -1 until asked for
   BigVector<Slot> slots_;
   std::size_t live_ = 0;

@@ -57,8 +57,6 @@ void Vectorizer::reset(const double* window, int num_corners, const double* tria
   }
   depth_tol_ = kDepthTolerance * std::max(zscale, 1e-300);
 
-  edge_lines_.reset(tri_, n_, window_);
-
   for (int g = 0; g < 4; ++g) guard_line_[g] = add_line(LineRec{kGuardSide, g, -1});
 
   Ring win(k_);
@@ -72,6 +70,7 @@ void Vectorizer::reset(const double* window, int num_corners, const double* tria
     window_is_box_ = (p.x == window_box_.x0 || p.x == window_box_.x1) && (p.y == window_box_.y0 || p.y == window_box_.y1) &&
                      p != window_[(w + 1) % k_] && p != window_[(w + 2) % k_];
   }
+  edge_lines_.reset(tri_, n_, window_, window_is_box_ ? &window_box_ : nullptr);
   // About 32 triangles per background cell (measured on the dragon from 25k to 1.6M
   // triangles; 16 and 64 within a few per cent): a beam's grid costs little next to the
   // beam, and a big beam's queries read a few short lists. The depth bound's cells are
