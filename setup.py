@@ -22,7 +22,12 @@ if debug:
     cxx_flags += ["-O0", "-g", "-fsanitize=address,undefined", "-fno-omit-frame-pointer"]
     link_flags += ["-fsanitize=address,undefined"]
 else:
-    cxx_flags += ["-O3", "-DNDEBUG"]
+    # Hidden visibility: nothing outside this library calls its C++ functions (Python reaches
+    # them through the module's init and torch's op registry). Exported, every call from one
+    # engine function to another went through the PLT and could not be inlined, as another
+    # library might interpose it: 378 such call sites (bounds, make_convex, Vbvh::attach...).
+    # Hidden, the dragon's vectorize runs 3.0% fewer instructions, output bitwise the same.
+    cxx_flags += ["-O3", "-DNDEBUG", "-fvisibility=hidden", "-fvisibility-inlines-hidden"]
 
 setup(
     name="torchvec",
