@@ -6,45 +6,6 @@
 
 namespace tv {
 
-i128 twice_area(const Ring& r) {
-  i128 a = 0;
-  const std::size_t n = r.size();
-  for (std::size_t i = 0; i < n; ++i) {
-    const Point& p = r[i].p;
-    const Point& q = r[i + 1 == n ? 0 : i + 1].p;
-    a += i128(p.x) * q.y - i128(q.x) * p.y;
-  }
-  return a;
-}
-
-Box bounds(const Ring& r) {
-  Box b{r[0].p.x, r[0].p.y, r[0].p.x, r[0].p.y};
-  for (const Vertex& v : r) {
-    b.x0 = std::min(b.x0, v.p.x);
-    b.y0 = std::min(b.y0, v.p.y);
-    b.x1 = std::max(b.x1, v.p.x);
-    b.y1 = std::max(b.y1, v.p.y);
-  }
-  return b;
-}
-
-int classify(const Ring& r, const Point& a, const Point& b, std::vector<int>& s, std::vector<i128>& c) {
-  const std::size_t n = r.size();
-  // Only the first n entries are read: grown, never shrunk (resizing to each ring's size
-  // zero-filled the growth, 1.6% of a big beam's instructions).
-  if (s.size() < n) s.resize(n);
-  if (c.size() < n) c.resize(n);
-  bool any_left = false, any_right = false;
-  for (std::size_t i = 0; i < n; ++i) {
-    c[i] = cross(a, b, r[i].p);
-    s[i] = sign(c[i]);
-    any_left |= s[i] > 0;
-    any_right |= s[i] < 0;
-  }
-  if (any_left && any_right) return 0;
-  return any_right ? -1 : 1;
-}
-
 namespace {
 
 // Andrew's monotone chain, strict (collinear points dropped), counter-clockwise.
