@@ -70,27 +70,48 @@ void convex_hull(Ring& r) {
 }  // namespace
 
 namespace {
-// The common case, in one pass: no repeated point and a strict left turn at every
-// vertex, so there is nothing to drop and no hull to take. Returns -1 when the full
-// repair below must decide, else its answer (whether the area is positive).
-int convex_as_is(const Ring& r) {
+// Whether the direction of the edge p -> q (not zero) points into the upper half-turn of
+// angles [0, pi): dy > 0, or dy = 0 and dx > 0.
+inline bool points_up(const Point& p, const Point& q) { return q.y > p.y || (q.y == p.y && q.x > p.x); }
+
+// How many times the edge directions of ring r (no zero-length edge) pass angle 0 going
+// round: with a strict left turn at every vertex, each step turns by less than pi, so the
+// direction passes 0 exactly once per full turn, from the lower half-turn into the upper.
+// One full turn is a convex counter-clockwise polygon; more is a ring wound round twice or
+// more (a pentagram turns left at every vertex too), which is not one.
+inline int turns_up(const Ring& r) {
   const std::size_t n = r.size();
-  if (n < 3) return -1;
-  i128 area = 0;
+  int up = 0;
   for (std::size_t i = 0; i < n; ++i) {
     const Point& a = r[i == 0 ? n - 1 : i - 1].p;
     const Point& b = r[i].p;
     const Point& c = r[i + 1 == n ? 0 : i + 1].p;
-    if (a == b || cross(a, b, c) <= 0) return -1;
-    area += i128(a.x) * b.y - i128(b.x) * a.y;
+    up += !points_up(a, b) && points_up(b, c);
   }
-  return area > 0 ? 1 : 0;
+  return up;
+}
+
+// The common case, in one pass: no repeated point and a strict left turn at every
+// vertex, so there is nothing to drop and no hull to take; false when the full repair
+// below must decide. No area is summed: strict left turns winding round once make a
+// convex polygon, whose area is positive.
+bool convex_as_is(const Ring& r) {
+  const std::size_t n = r.size();
+  if (n < 3) return false;
+  int up = 0;
+  for (std::size_t i = 0; i < n; ++i) {
+    const Point& a = r[i == 0 ? n - 1 : i - 1].p;
+    const Point& b = r[i].p;
+    const Point& c = r[i + 1 == n ? 0 : i + 1].p;
+    if (a == b || cross(a, b, c) <= 0) return false;
+    up += !points_up(a, b) && points_up(b, c);
+  }
+  return up == 1;
 }
 }  // namespace
 
 bool make_convex(Ring& r) {
-  const int as_is = convex_as_is(r);
-  if (as_is >= 0) return as_is == 1;
+  if (convex_as_is(r)) return true;
   // Repeated points (a crossing rounded onto an endpoint, or snapped to a corner). The
   // kept vertex takes the outgoing line of the last copy, which is the edge that leaves
   // the point, and the smallest provenance id, which is an exact corner when there is one.
@@ -137,7 +158,8 @@ bool make_convex(Ring& r) {
     }
   }
   if (r.size() < 3) return false;
-  if (reflex) {
+  // Left turns only, but wound round more than once: the hull is the polygon it stands for.
+  if (reflex || turns_up(r) != 1) {
     convex_hull(r);
     if (r.size() < 3) return false;
   }
