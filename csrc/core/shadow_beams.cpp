@@ -772,7 +772,7 @@ bool run_beam_once(const ShadowInputs& in, const ShadowBeams& beams, std::int64_
   std::vector<std::int32_t>& out_id = ts.out_id;
   std::vector<std::int64_t>& order = ts.order;
   std::vector<double>& rel = ts.rel;
-  tri.clear(), labels.clear(), pieces.clear(), rel.clear();
+  labels.clear(), pieces.clear();  // tri and rel run ahead of them (add_piece)
   const std::int64_t s = beams.point[bi], l = beams.light[bi];
   const double* p = in.points + 3 * s;
   const double* u = &beams.frame[9 * bi];
@@ -811,10 +811,14 @@ bool run_beam_once(const ShadowInputs& in, const ShadowBeams& beams, std::int64_
     const double x0 = std::min({xyz[0][0], xyz[1][0], xyz[2][0]}), x1 = std::max({xyz[0][0], xyz[1][0], xyz[2][0]});
     const double y0 = std::min({xyz[0][1], xyz[1][1], xyz[2][1]}), y1 = std::max({xyz[0][1], xyz[1][1], xyz[2][1]});
     if (x1 < -1.0 || x0 > 1.0 || y1 < -1.0 || y0 > 1.0 || (!met_hull && separated(xyz, win, k))) return false;
-    // Element by element: a range insert of 3 doubles is a call into libc's memmove.
-    const std::size_t at = tri.size();
-    tri.resize(at + 9);
-    rel.resize(at + 9);
+    // Element by element: a range insert of 3 doubles is a call into libc's memmove. The
+    // arrays keep the size of the most pieces a beam had, ahead of `pieces`: growing them
+    // by 9 per piece was a zero-filling call each (1.4% of a 64^2 render's beam pass).
+    const std::size_t at = 9 * pieces.size();
+    if (tri.size() < at + 9) {
+      tri.resize(2 * (at + 9));
+      rel.resize(2 * (at + 9));
+    }
     for (int j = 0; j < 3; ++j) {
       for (int c = 0; c < 3; ++c) {
         tri[at + 3 * j + c] = xyz[j][c];
@@ -1059,7 +1063,7 @@ bool run_beam_once(const ShadowInputs& in, const ShadowBeams& beams, std::int64_
       ++kept;
     }
     n = kept;
-    tri.resize(std::size_t(9 * n)), labels.resize(std::size_t(n)), pieces.resize(std::size_t(n));
+    labels.resize(std::size_t(n)), pieces.resize(std::size_t(n));  // tri keeps its size (add_piece)
     cuts.resize(std::size_t(n));
   }
   if (!subtracting) {
@@ -1146,7 +1150,7 @@ bool run_beam_once(const ShadowInputs& in, const ShadowBeams& beams, std::int64_
     // farthest visible depth is in front), so stopping changes nothing. The margin is ten
     // times the engine's depth tolerance (1e-9 of the beam's depth scale).
     double zscale = 0.0;
-    for (std::size_t i = 2; i < tri.size(); i += 3) zscale = std::max(zscale, std::fabs(tri[i]));
+    for (std::size_t i = 2; i < std::size_t(9 * n); i += 3) zscale = std::max(zscale, std::fabs(tri[i]));
     const double margin = 1e-8 * zscale;
     const Vbvh& tree = engine.tree();
     for (const std::int64_t i : order) {
@@ -1205,9 +1209,15 @@ bool run_beam_once(const ShadowInputs& in, const ShadowBeams& beams, std::int64_
       Point q;
       if (!interior_point3(poly.ring, q) || covered(q)) continue;
     }
-    for (const Vertex& vx : poly.ring) {
+    // Both tables grow once per polygon: a push_back per coordinate was a call each (this
+    // function is too big for the compiler to inline them), 0.7% of a beam pass.
+    const std::size_t d0 = res.directions.size(), p0 = res.prov.size();
+    res.directions.resize(d0 + 3 * poly.ring.size());
+    res.prov.resize(p0 + 7 * poly.ring.size());
+    for (std::size_t j = 0; j < poly.ring.size(); ++j) {
+      const Vertex& vx = poly.ring[j];
       const double X = cx + to_double(vx.p.x) * hx, Y = cy + to_double(vx.p.y) * hy;
-      for (int c = 0; c < 3; ++c) res.directions.push_back(a[c] + X * u[c] + Y * v[c]);
+      for (int c = 0; c < 3; ++c) res.directions[d0 + 3 * j + c] = a[c] + X * u[c] + Y * v[c];
       const ProvRec pr = engine.prov(vx.prov);
       std::int64_t row[7] = {pr.kind, -1, -1, -1, -1, -1, -1};
       if (pr.kind == kTriangleVertex) {
@@ -1218,7 +1228,7 @@ bool run_beam_once(const ShadowInputs& in, const ShadowBeams& beams, std::int64_
         line_row(engine.line(pr.line_a), row + 1);
         line_row(engine.line(pr.line_b), row + 4);
       }
-      res.prov.insert(res.prov.end(), row, row + 7);
+      std::copy(row, row + 7, res.prov.begin() + std::ptrdiff_t(p0 + 7 * j));
     }
     res.counts.push_back(std::int64_t(poly.ring.size()));
     res.face.push_back(pieces[poly.owner].face);
