@@ -26,14 +26,9 @@ CoverTriangle cover_triangle(const Point* corners, int winding) {
 void occluder_outline(const OutlineInput& in, OccluderOutline& out) {
   // face -> its regular piece in this beam, -1, or kMissesWindow.
   constexpr std::int32_t kMissesWindow = -2;
-  // Bound once: in a shared library each use of a thread_local's name is a call to find
-  // it (__tls_get_addr), two million per 64^2 render's beams when the loops below named them.
-  thread_local std::vector<std::int32_t> slot_of_thread;
-  thread_local std::vector<signed char> winding_of_thread;
-  thread_local std::vector<Point> corners_of_thread;
-  std::vector<std::int32_t>& slot = slot_of_thread;
-  std::vector<signed char>& winding = winding_of_thread;
-  std::vector<Point>& corners = corners_of_thread;
+  std::vector<std::int32_t>& slot = out.slot;
+  std::vector<signed char>& winding = out.winding;
+  std::vector<Point>& corners = out.corners;
   if (std::int64_t(slot.size()) < in.num_faces) slot.assign(std::size_t(in.num_faces), -1);
   const std::size_t n = in.count;
   out.regular.assign(n, 0);

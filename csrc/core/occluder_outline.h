@@ -74,6 +74,12 @@ struct OccluderOutline {
   std::vector<char> regular;               // [n]: a regular occluder (in `cover`)
   std::vector<unsigned char> cut_edges;    // [n]: bit e set: edge e is a cut edge (regular pieces only)
   std::vector<CoverTriangle> cover;        // every regular occluder
+  // Scratch of occluder_outline, kept with its output (one per thread) and not in
+  // thread_locals: in a shared library every use of one was a call to find it (2M calls
+  // on a 64^2 render's beams; binding a reference once did not stop the compiler).
+  std::vector<std::int32_t> slot;  // [faces]: face -> its regular piece, -1 outside calls
+  std::vector<signed char> winding;
+  std::vector<Point> corners;
 };
 
 void occluder_outline(const OutlineInput& in, OccluderOutline& out);
