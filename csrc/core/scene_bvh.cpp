@@ -342,14 +342,20 @@ bool triangle_test(const double* t, const Frustum& f, std::uint64_t mask) {
   for (int j = 0; j < 3; ++j) sub3(t + 3 * j, f.o, poly[j]);
   std::uint64_t straddle = 0;
   std::uint64_t m = mask;
+  unsigned inside_all = 7;  // bit j: corner j is inside every plane so far
   while (m) {
     const int i = __builtin_ctzll(m);
     m &= m - 1;
     const double c = f.c[i];
-    const int in = int(dot3(f.n[i], poly[0]) >= c) + int(dot3(f.n[i], poly[1]) >= c) + int(dot3(f.n[i], poly[2]) >= c);
+    const unsigned in = unsigned(dot3(f.n[i], poly[0]) >= c) | unsigned(dot3(f.n[i], poly[1]) >= c) << 1 |
+                        unsigned(dot3(f.n[i], poly[2]) >= c) << 2;
     if (in == 0) return false;
-    if (in < 3) straddle |= std::uint64_t(1) << i;
+    if (in != 7) straddle |= std::uint64_t(1) << i;
+    inside_all &= in;
   }
+  // A corner inside every plane survives every clip below (each keeps the points with
+  // n . p - c >= 0, the same test): the triangle meets the frustum.
+  if (inside_all) return true;
   int count = 3;
   while (straddle) {
     const int i = __builtin_ctzll(straddle);
