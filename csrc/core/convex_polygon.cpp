@@ -67,35 +67,18 @@ void convex_hull(Ring& r) {
   r.swap(out);
 }
 
-}  // namespace
-
-namespace {
 // Whether the direction of the edge p -> q (not zero) points into the upper half-turn of
 // angles [0, pi): dy > 0, or dy = 0 and dx > 0.
 inline bool points_up(const Point& p, const Point& q) { return q.y > p.y || (q.y == p.y && q.x > p.x); }
 
-// How many times the edge directions of ring r (no zero-length edge) pass angle 0 going
-// round: with a strict left turn at every vertex, each step turns by less than pi, so the
-// direction passes 0 exactly once per full turn, from the lower half-turn into the upper.
-// One full turn is a convex counter-clockwise polygon; more is a ring wound round twice or
-// more (a pentagram turns left at every vertex too), which is not one.
-inline int turns_up(const Ring& r) {
-  const std::size_t n = r.size();
-  int up = 0;
-  for (std::size_t i = 0; i < n; ++i) {
-    const Point& a = r[i == 0 ? n - 1 : i - 1].p;
-    const Point& b = r[i].p;
-    const Point& c = r[i + 1 == n ? 0 : i + 1].p;
-    up += !points_up(a, b) && points_up(b, c);
-  }
-  return up;
-}
-
-// The common case, in one pass: no repeated point and a strict left turn at every
-// vertex, so there is nothing to drop and no hull to take; false when the full repair
-// below must decide. No area is summed: strict left turns winding round once make a
-// convex polygon, whose area is positive.
-bool convex_as_is(const Ring& r) {
+// The common case, in one pass: no repeated point, a strict left turn at every vertex,
+// and one full turn round, so there is nothing to drop and no hull to take; false when
+// the full repair below must decide. With left turns of less than pi each, the edge
+// direction passes angle 0 (from the lower half-turn into the upper) once per full turn:
+// once is a convex counter-clockwise polygon, whose area is positive; more is a ring
+// wound round twice or more (a pentagram turns left at every vertex too), which is not one.
+// Inlined into both calls: the first is every cut's fast path.
+[[gnu::always_inline]] inline bool convex_as_is(const Ring& r) {
   const std::size_t n = r.size();
   if (n < 3) return false;
   int up = 0;
@@ -158,8 +141,9 @@ bool make_convex(Ring& r) {
     }
   }
   if (r.size() < 3) return false;
-  // Left turns only, but wound round more than once: the hull is the polygon it stands for.
-  if (reflex || turns_up(r) != 1) {
+  // No reflex vertex left, so every turn is strictly left: convex_as_is tells one turn
+  // round from more, where the hull is the polygon the ring stands for.
+  if (reflex || !convex_as_is(r)) {
     convex_hull(r);
     if (r.size() < 3) return false;
   }
