@@ -335,6 +335,85 @@ inline bool box_test(const SceneBvhNode& node, const Frustum& f, std::uint64_t& 
   return true;
 }
 
+// Both children of an inner node against the planes in `mask`, as box_test tests each:
+// bit k of the result is set when child k passes, and masks[k] then lacks the planes
+// child k lies wholly inside. With SSE2 the two children are the two lanes of the same
+// float64 operations, in box_test's order, so the answers are box_test's (max/min differ
+// only in the sign of a zero, which no comparison sees): half the instructions.
+#if defined(__SSE2__)
+// The frustum with every value in both lanes, made once per query.
+struct PairFrustum {
+  __m128d o[3], lo[3], hi[3];
+  __m128d n[kMaxPlanes][3], c[kMaxPlanes];
+  bool bounded;
+  explicit PairFrustum(const Frustum& f) : bounded(f.bounded) {
+    for (int k = 0; k < 3; ++k) {
+      o[k] = _mm_set1_pd(f.o[k]);
+      lo[k] = _mm_set1_pd(f.lo[k]);
+      hi[k] = _mm_set1_pd(f.hi[k]);
+    }
+    for (int i = 0; i < f.planes; ++i) {
+      for (int k = 0; k < 3; ++k) n[i][k] = _mm_set1_pd(f.n[i][k]);
+      c[i] = _mm_set1_pd(f.c[i]);
+    }
+  }
+};
+
+inline unsigned pair_test(const SceneBvhChildBoxes& p, const PairFrustum& f, std::uint64_t mask,
+                          std::uint64_t masks[2]) {
+  masks[0] = masks[1] = mask;
+  __m128d lo[3], hi[3];
+  for (int k = 0; k < 3; ++k) {
+    lo[k] = _mm_sub_pd(_mm_loadu_pd(p.lo[k]), f.o[k]);
+    hi[k] = _mm_sub_pd(_mm_loadu_pd(p.hi[k]), f.o[k]);
+  }
+  unsigned alive = 3;
+  if (f.bounded) {
+    __m128d beyond = _mm_setzero_pd();
+    for (int k = 0; k < 3; ++k)
+      beyond = _mm_or_pd(beyond, _mm_or_pd(_mm_cmpgt_pd(lo[k], f.hi[k]), _mm_cmplt_pd(hi[k], f.lo[k])));
+    alive &= ~unsigned(_mm_movemask_pd(beyond));
+    if (!alive) return 0;
+  }
+  std::uint64_t m = mask;
+  while (m) {
+    const int i = __builtin_ctzll(m);
+    m &= m - 1;
+    __m128d a[3], b[3];
+    for (int k = 0; k < 3; ++k) {
+      a[k] = _mm_mul_pd(f.n[i][k], lo[k]);
+      b[k] = _mm_mul_pd(f.n[i][k], hi[k]);
+    }
+    const __m128d smax = _mm_add_pd(_mm_add_pd(_mm_max_pd(a[0], b[0]), _mm_max_pd(a[1], b[1])), _mm_max_pd(a[2], b[2]));
+    alive &= ~unsigned(_mm_movemask_pd(_mm_cmplt_pd(smax, f.c[i])));
+    if (!alive) return 0;
+    const __m128d smin = _mm_add_pd(_mm_add_pd(_mm_min_pd(a[0], b[0]), _mm_min_pd(a[1], b[1])), _mm_min_pd(a[2], b[2]));
+    const unsigned inside = unsigned(_mm_movemask_pd(_mm_cmpge_pd(smin, f.c[i])));
+    const std::uint64_t keep = ~(std::uint64_t(1) << i);
+    masks[0] &= (inside & 1) ? keep : ~std::uint64_t(0);
+    masks[1] &= (inside & 2) ? keep : ~std::uint64_t(0);
+  }
+  return alive;
+}
+#else
+struct PairFrustum {
+  const Frustum& f;
+  explicit PairFrustum(const Frustum& frustum) : f(frustum) {}
+};
+
+inline unsigned pair_test(const SceneBvhChildBoxes& p, const PairFrustum& pf, std::uint64_t mask,
+                          std::uint64_t masks[2]) {
+  unsigned alive = 0;
+  for (int k = 0; k < 2; ++k) {
+    SceneBvhNode child{};
+    for (int q = 0; q < 3; ++q) child.lo[q] = p.lo[q][k], child.hi[q] = p.hi[q][k];
+    masks[k] = mask;
+    if (box_test(child, pf.f, masks[k])) alive |= 1u << k;
+  }
+  return alive;
+}
+#endif
+
 // Exact (up to the margin) triangle-vs-frustum test: clip the triangle by every plane
 // it straddles; it meets the frustum iff something is left.
 bool triangle_test(const double* t, const Frustum& f, std::uint64_t mask) {
@@ -388,18 +467,24 @@ bool triangle_test(const double* t, const Frustum& f, std::uint64_t mask) {
 }
 
 // Appends the triangles meeting frustum f (less those `cull` leaves out) in traversal order.
-void traverse(const std::vector<SceneBvhNode>& nodes, const std::vector<std::int32_t>& prim,
-              const std::vector<double>& tri, const Frustum& f, const BehindCull* cull, std::vector<std::int64_t>& hits,
-              SceneBvhScratch& scratch, const NodeFilter* filter) {
+// The stack holds nodes whose boxes passed (with the planes left to test below them):
+// an inner node tests its two children together (pair_test) before pushing them. Depth
+// first, left before right; the stack never holds more than the tree's depth + 1.
+void traverse(const std::vector<SceneBvhNode>& nodes, const std::vector<SceneBvhChildBoxes>& child_boxes, int depth,
+              const std::vector<std::int32_t>& prim, const std::vector<double>& tri, const Frustum& f,
+              const BehindCull* cull, std::vector<std::int64_t>& hits, SceneBvhScratch& scratch,
+              const NodeFilter* filter) {
   const bool culling = cull && cull->mesh && cull->drops;
-  auto& stack = scratch.stack;
-  stack.clear();
-  stack.emplace_back(0, f.planes == 64 ? ~std::uint64_t(0) : (std::uint64_t(1) << f.planes) - 1);
-  while (!stack.empty()) {
-    auto [ni, mask] = stack.back();
-    stack.pop_back();
+  std::uint64_t root_mask = f.planes == 64 ? ~std::uint64_t(0) : (std::uint64_t(1) << f.planes) - 1;
+  if (!box_test(nodes[0], f, root_mask)) return;
+  const PairFrustum pf(f);
+  if (scratch.stack.size() < std::size_t(depth) + 2) scratch.stack.resize(std::size_t(depth) + 2);
+  std::pair<std::int32_t, std::uint64_t>* const stack = scratch.stack.data();
+  std::size_t top = 0;
+  stack[top++] = {0, root_mask};
+  while (top > 0) {
+    const auto [ni, mask] = stack[--top];
     const SceneBvhNode& node = nodes[ni];
-    if (!box_test(node, f, mask)) continue;
     if (filter) {
       const NodeFilter::Verdict verdict = filter->classify(filter->context, ni);
       if (verdict == NodeFilter::kLeaveOut) continue;
@@ -409,8 +494,10 @@ void traverse(const std::vector<SceneBvhNode>& nodes, const std::vector<std::int
       }
     }
     if (node.count == 0) {
-      stack.emplace_back(node.first + 1, mask);
-      stack.emplace_back(node.first, mask);
+      std::uint64_t masks[2];
+      const unsigned pass = pair_test(child_boxes[std::size_t(node.first) >> 1], pf, mask, masks);
+      if (pass & 2) stack[top++] = {node.first + 1, masks[1]};
+      if (pass & 1) stack[top++] = {node.first, masks[0]};
       continue;
     }
     for (std::int32_t s = node.first; s < node.first + node.count; ++s) {
@@ -432,7 +519,7 @@ std::string SceneBvh::query_one(const BeamBatch& beam, const BehindCull* cull, s
   if (nodes_.empty()) return "query on a scene BVH that was never built";
   Frustum f;
   std::string err = make_frustum(beam, 0, center_, radius_, f);
-  if (err.empty()) traverse(nodes_, prim_, tri_, f, cull, hits, scratch, filter);
+  if (err.empty()) traverse(nodes_, child_boxes_, depth_, prim_, tri_, f, cull, hits, scratch, filter);
   return err;
 }
 
@@ -521,6 +608,7 @@ void SceneBvh::build(const double* triangles, std::int64_t n) {
   }
   prim_ = std::move(ids);
   tri_.resize(std::size_t(9) * count);
+  depth_ = depth();
   refit(triangles, n);
 }
 
@@ -561,6 +649,15 @@ void SceneBvh::refit(const double* triangles, std::int64_t n) {
       }
     }
   }
+  child_boxes_.resize(nodes_.size() / 2);
+  for (std::size_t p = 0; p < child_boxes_.size(); ++p)
+    for (int c = 0; c < 2; ++c) {
+      const SceneBvhNode& child = nodes_[2 * p + 1 + std::size_t(c)];
+      for (int k = 0; k < 3; ++k) {
+        child_boxes_[p].lo[k][c] = child.lo[k];
+        child_boxes_[p].hi[k][c] = child.hi[k];
+      }
+    }
   double radius2 = 0.0;
   for (int k = 0; k < 3; ++k) {
     center_[k] = 0.5 * (nodes_[0].lo[k] + nodes_[0].hi[k]);
@@ -611,7 +708,7 @@ void SceneBvh::query(const BeamBatch& beams, FrustumHits& out) const {
         break;
       }
       const std::size_t start = hits.size();
-      traverse(nodes_, prim_, tri_, f, nullptr, hits, scratch, nullptr);
+      traverse(nodes_, child_boxes_, depth_, prim_, tri_, f, nullptr, hits, scratch, nullptr);
       std::sort(hits.begin() + std::ptrdiff_t(start), hits.end());
       counts.push_back(std::int64_t(hits.size() - start));
     }

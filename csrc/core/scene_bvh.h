@@ -45,6 +45,13 @@ struct SceneBvhNode {
   std::int32_t count;   // leaf: number of triangles (>= 1); inner: 0
 };
 
+// The boxes of an inner node's two children side by side, [axis][child], so that the
+// query tests both at once (two float64 lanes). Pair p holds nodes 2p + 1 and 2p + 2:
+// children are allocated in pairs after the root.
+struct SceneBvhChildBoxes {
+  double lo[3][2], hi[3][2];
+};
+
 // A batch of beams in plain arrays (row-major, float64).
 struct BeamBatch {
   const double* origins = nullptr;  // [B][3]
@@ -160,6 +167,8 @@ class SceneBvh {
 
  private:
   std::vector<SceneBvhNode> nodes_;
+  std::vector<SceneBvhChildBoxes> child_boxes_;  // refit() fills it from nodes_
+  int depth_ = 0;                               // depth(), kept from the build
   std::vector<std::int32_t> prim_;  // slot -> original triangle index
   std::vector<double> tri_;         // [n][9] triangles in slot order
   double center_[3] = {0.0, 0.0, 0.0}, radius_ = 0.0;  // of the root box (refit)
