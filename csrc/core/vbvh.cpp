@@ -9,6 +9,10 @@
 #include <cstdint>
 #include <utility>
 
+#if defined(__SSE2__)
+#include <emmintrin.h>
+#endif
+
 namespace tv {
 
 namespace {
@@ -207,6 +211,16 @@ void Vbvh::query(const Box& box, double zmin, std::vector<std::int32_t>& polys) 
   std::vector<std::int32_t>& stack = stack_;
   stack.clear();
   stack.push_back(root_);
+#if defined(__SSE2__)
+  // Both children at once: a node's boxes are int32 lanes (x0[0], x0[1], y0[0], y0[1])
+  // and (x1[0], x1[1], y1[0], y1[1]), tested against the query box in the same lanes.
+  // The box is clamped to int32 first: the nodes' coordinates lie in the window, within
+  // [-2^30, 2^30], so clamping a coordinate beyond int32 changes no comparison.
+  auto clamp32 = [](i64 v) { return std::int32_t(std::clamp<i64>(v, INT32_MIN, INT32_MAX)); };
+  const std::int32_t bx0 = clamp32(box.x0), by0 = clamp32(box.y0), bx1 = clamp32(box.x1), by1 = clamp32(box.y1);
+  const __m128i q_hi = _mm_set_epi32(by1, by1, bx1, bx1), q_lo = _mm_set_epi32(by0, by0, bx0, bx0);
+  const __m128d z_min = _mm_set1_pd(zmin);
+#endif
   while (!stack.empty()) {
     const std::int32_t ref = stack.back();
     stack.pop_back();
@@ -216,9 +230,19 @@ void Vbvh::query(const Box& box, double zmin, std::vector<std::int32_t>& polys) 
     }
     const VbvhNode& n = nodes_[ref];
     // Touching boxes share no area; a subtree entirely in front of the triangle hides it.
+#if defined(__SSE2__)
+    const __m128i lo = _mm_loadu_si128(reinterpret_cast<const __m128i*>(n.x0));
+    const __m128i hi = _mm_loadu_si128(reinterpret_cast<const __m128i*>(n.x1));
+    const int meet = _mm_movemask_ps(_mm_castsi128_ps(_mm_and_si128(_mm_cmpgt_epi32(q_hi, lo), _mm_cmpgt_epi32(hi, q_lo))));
+    const int in_front = _mm_movemask_pd(_mm_cmplt_pd(_mm_loadu_pd(n.zmax), z_min));
+    const int pass = meet & (meet >> 2) & ~in_front;  // bit k: child k
+    if (pass & 2) stack.push_back(n.child[1]);
+    if (pass & 1) stack.push_back(n.child[0]);
+#else
     for (int k = 1; k >= 0; --k) {
       if (overlaps(n, k, box) && !(n.zmax[k] < zmin)) stack.push_back(n.child[k]);
     }
+#endif
   }
   if (polys.size() > first_covered) near_ = polys[first_covered];
 }
