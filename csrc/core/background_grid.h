@@ -100,7 +100,7 @@ class BackgroundGrid {
     std::int32_t x0, y0, x1, y1;
     std::uint32_t generation;  // stale entries name an older one
     std::uint32_t seen;        // last query that met it (scratch)
-    bool overlaps(const Box& b) const { return x0 < b.x1 && b.x0 < x1 && y0 < b.y1 && b.y0 < y1; }
+    bool overlaps(const Box& b) const { return (x0 < b.x1) & (b.x0 < x1) & (y0 < b.y1) & (b.y0 < y1); }
   };
   mutable BigVector<Listed> listed_;  // by polygon id
   mutable std::uint32_t epoch_ = 0;

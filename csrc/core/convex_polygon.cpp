@@ -69,7 +69,10 @@ void convex_hull(Ring& r) {
 
 // Whether the direction of the edge p -> q (not zero) points into the upper half-turn of
 // angles [0, pi): dy > 0, or dy = 0 and dx > 0.
-inline bool points_up(const Point& p, const Point& q) { return q.y > p.y || (q.y == p.y && q.x > p.x); }
+// Bitwise operators, not || and &&: the edge directions of a polygon being cut are data,
+// and the short-circuit branches on them were mispredicted (callgrind's branch model: 0.8M
+// times in a 64^2 render's shadow beams).
+inline bool points_up(const Point& p, const Point& q) { return (q.y > p.y) | ((q.y == p.y) & (q.x > p.x)); }
 
 // The common case, in one pass: no repeated point, a strict left turn at every vertex,
 // and one full turn round, so there is nothing to drop and no hull to take; false when
@@ -87,7 +90,7 @@ inline bool points_up(const Point& p, const Point& q) { return q.y > p.y || (q.y
     const Point& b = r[i].p;
     const Point& c = r[i + 1 == n ? 0 : i + 1].p;
     if (a == b || cross(a, b, c) <= 0) return false;
-    up += !points_up(a, b) && points_up(b, c);
+    up += !points_up(a, b) & points_up(b, c);
   }
   return up == 1;
 }

@@ -44,7 +44,7 @@ struct Point {
 // round(u * kScale), halves away from zero: llround, inlined for the values the engine
 // meets (a libm call per coordinate showed in profiles); the library takes the rest.
 // Whether the point (v[0], v[1]) lies in the guard box, where it is rounded, not clipped.
-inline bool within_guard(const double* v) { return std::fabs(v[0]) <= kGuard && std::fabs(v[1]) <= kGuard; }
+inline bool within_guard(const double* v) { return (std::fabs(v[0]) <= kGuard) & (std::fabs(v[1]) <= kGuard); }
 
 inline i64 to_fixed(double u) {
   const double x = u * kScale;

@@ -7,18 +7,18 @@
 namespace tv {
 
 int fixed_winding(const double* xyz, Point* corners) {
-  for (int j = 0; j < 3; ++j) {
-    if (!within_guard(xyz + 3 * j)) return 0;
-    corners[j] = Point{to_fixed(xyz[3 * j]), to_fixed(xyz[3 * j + 1])};
-  }
+  // One test of the three corners, not an exit per corner (data: mispredicted).
+  if (!(within_guard(xyz) & within_guard(xyz + 3) & within_guard(xyz + 6))) return 0;
+  for (int j = 0; j < 3; ++j) corners[j] = Point{to_fixed(xyz[3 * j]), to_fixed(xyz[3 * j + 1])};
   return orient(corners[0], corners[1], corners[2]);
 }
 
 CoverTriangle cover_triangle(const Point* corners, int winding) {
   CoverTriangle t;
   for (int j = 0; j < 3; ++j) t.c[j] = Point{3 * corners[j].x, 3 * corners[j].y};
-  t.x0 = std::min({t.c[0].x, t.c[1].x, t.c[2].x}), t.x1 = std::max({t.c[0].x, t.c[1].x, t.c[2].x});
-  t.y0 = std::min({t.c[0].y, t.c[1].y, t.c[2].y}), t.y1 = std::max({t.c[0].y, t.c[1].y, t.c[2].y});
+  // Pairwise min / max (conditional moves), not the initializer-list forms (branches).
+  t.x0 = std::min(t.c[0].x, std::min(t.c[1].x, t.c[2].x)), t.x1 = std::max(t.c[0].x, std::max(t.c[1].x, t.c[2].x));
+  t.y0 = std::min(t.c[0].y, std::min(t.c[1].y, t.c[2].y)), t.y1 = std::max(t.c[0].y, std::max(t.c[1].y, t.c[2].y));
   t.winding = winding;
   return t;
 }

@@ -478,7 +478,8 @@ void traverse(const std::vector<SceneBvhNode>& nodes, const std::vector<SceneBvh
   std::uint64_t root_mask = f.planes == 64 ? ~std::uint64_t(0) : (std::uint64_t(1) << f.planes) - 1;
   if (!box_test(nodes[0], f, root_mask)) return;
   const PairFrustum pf(f);
-  if (scratch.stack.size() < std::size_t(depth) + 2) scratch.stack.resize(std::size_t(depth) + 2);
+  // depth + 1 entries at most, and the pushes below write one past the top.
+  if (scratch.stack.size() < std::size_t(depth) + 3) scratch.stack.resize(std::size_t(depth) + 3);
   std::pair<std::int32_t, std::uint64_t>* const stack = scratch.stack.data();
   std::size_t top = 0;
   stack[top++] = {0, root_mask};
@@ -496,8 +497,11 @@ void traverse(const std::vector<SceneBvhNode>& nodes, const std::vector<SceneBvh
     if (node.count == 0) {
       std::uint64_t masks[2];
       const unsigned pass = pair_test(child_boxes[std::size_t(node.first) >> 1], pf, mask, masks);
-      if (pass & 2) stack[top++] = {node.first + 1, masks[1]};
-      if (pass & 1) stack[top++] = {node.first, masks[0]};
+      // Stores and adds, not branches on the tests (data).
+      stack[top] = {node.first + 1, masks[1]};
+      top += (pass >> 1) & 1;
+      stack[top] = {node.first, masks[0]};
+      top += pass & 1;
       continue;
     }
     for (std::int32_t s = node.first; s < node.first + node.count; ++s) {

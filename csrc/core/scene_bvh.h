@@ -35,6 +35,8 @@
 #include <utility>
 #include <vector>
 
+#include "select.h"
+
 namespace tv {
 
 // One node of the flat array. Children of an inner node are `first` and `first + 1`;
@@ -103,23 +105,26 @@ struct SceneBvhScratch {
 
 // Whether the segment origin + t dir, 0 <= t <= tmax, meets the box [lo, hi] grown by
 // `margin` on every side (slabs; a zero direction component needs the origin in that slab).
+// The three slabs are intersected without an exit per axis: t0 only grows and t1 only
+// shrinks, so one test at the end gives the same answer, and the box's place along the
+// segment (data, in a tree walk) no longer steers branches.
 inline bool segment_meets_box(const double* lo, const double* hi, double margin, const double* origin, const double* dir,
                        double tmax) {
-  // Slabs: t in [t0, t1] inside the grown box along every axis.
   double t0 = 0.0, t1 = tmax;
+  bool outside = false;
   for (int k = 0; k < 3; ++k) {
     const double l = lo[k] - margin - origin[k], h = hi[k] + margin - origin[k];
-    if (dir[k] == 0.0) {
-      if (l > 0.0 || h < 0.0) return false;
+    if (dir[k] == 0.0) {  // the same for every box of one segment: predictable
+      outside |= (l > 0.0) | (h < 0.0);
       continue;
     }
     const double inv = 1.0 / dir[k];
-    double a = l * inv, b = h * inv;
-    if (a > b) std::swap(a, b);
-    t0 = std::max(t0, a), t1 = std::min(t1, b);
-    if (t0 > t1) return false;
+    const double a = l * inv, b = h * inv;
+    const bool swap = a > b;
+    const double near = swap ? b : a, far = swap ? a : b;
+    t0 = max_of(t0, near), t1 = min_of(t1, far);
   }
-  return true;
+  return !outside & !(t0 > t1);
 }
 
 class SceneBvh {

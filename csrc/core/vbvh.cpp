@@ -208,9 +208,11 @@ void Vbvh::query(const Box& box, double zmin, std::vector<std::int32_t>& polys) 
   const std::size_t first_covered = polys.size();
   // The stack holds nodes and polygons (as ~id), so polygons come out in depth-first
   // order, left before right.
+  // A raw stack: the pushes below are stores and adds, not branches on the tests.
   std::vector<std::int32_t>& stack = stack_;
-  stack.clear();
-  stack.push_back(root_);
+  if (stack.size() < 64) stack.resize(64);
+  std::size_t top = 0;
+  stack[top++] = root_;
 #if defined(__SSE2__)
   // Both children at once: a node's boxes are int32 lanes (x0[0], x0[1], y0[0], y0[1])
   // and (x1[0], x1[1], y1[0], y1[1]), tested against the query box in the same lanes.
@@ -221,9 +223,8 @@ void Vbvh::query(const Box& box, double zmin, std::vector<std::int32_t>& polys) 
   const __m128i q_hi = _mm_set_epi32(by1, by1, bx1, bx1), q_lo = _mm_set_epi32(by0, by0, bx0, bx0);
   const __m128d z_min = _mm_set1_pd(zmin);
 #endif
-  while (!stack.empty()) {
-    const std::int32_t ref = stack.back();
-    stack.pop_back();
+  while (top > 0) {
+    const std::int32_t ref = stack[--top];
     if (ref < 0) {
       polys.push_back(~ref);
       continue;
@@ -235,14 +236,17 @@ void Vbvh::query(const Box& box, double zmin, std::vector<std::int32_t>& polys) 
     const __m128i hi = _mm_loadu_si128(reinterpret_cast<const __m128i*>(n.x1));
     const int meet = _mm_movemask_ps(_mm_castsi128_ps(_mm_and_si128(_mm_cmpgt_epi32(q_hi, lo), _mm_cmpgt_epi32(hi, q_lo))));
     const int in_front = _mm_movemask_pd(_mm_cmplt_pd(_mm_loadu_pd(n.zmax), z_min));
-    const int pass = meet & (meet >> 2) & ~in_front;  // bit k: child k
-    if (pass & 2) stack.push_back(n.child[1]);
-    if (pass & 1) stack.push_back(n.child[0]);
+    const unsigned pass = unsigned(meet & (meet >> 2) & ~in_front);  // bit k: child k
 #else
-    for (int k = 1; k >= 0; --k) {
-      if (overlaps(n, k, box) && !(n.zmax[k] < zmin)) stack.push_back(n.child[k]);
-    }
+    unsigned pass = 0;
+    for (int k = 0; k < 2; ++k) pass |= unsigned(overlaps(n, k, box) && !(n.zmax[k] < zmin)) << k;
 #endif
+    if (top + 2 > stack.size()) stack.resize(2 * stack.size());
+    std::int32_t* const st = stack.data();
+    st[top] = n.child[1];  // child 0 on top: depth first, left before right
+    top += (pass >> 1) & 1;
+    st[top] = n.child[0];
+    top += pass & 1;
   }
   if (polys.size() > first_covered) near_ = polys[first_covered];
 }

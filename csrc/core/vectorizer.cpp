@@ -3,6 +3,8 @@
 // visible, and recording where every vertex came from.
 #include "vectorizer.h"
 
+#include "select.h"
+
 #include <algorithm>
 #include <cmath>
 #include <cstring>
@@ -993,7 +995,7 @@ void Vectorizer::order_cuts(const Ring& host) {
     double outside = 0.0;
     for (const Vertex& v : host) {
       const double d = ux * double(v.p.y - a.y) - uy * double(v.p.x - a.x);
-      outside += d < 0.0 ? -d : 0.0;
+      outside += max_of(-d, 0.0);  // d < 0 ? -d : 0 (-0.0 for d = 0 adds nothing), without a branch
     }
     score[j] = outside;
     // Insertion sort, most outside first; ties keep edge order.
