@@ -46,12 +46,17 @@ struct Point {
 // Whether the point (v[0], v[1]) lies in the guard box, where it is rounded, not clipped.
 inline bool within_guard(const double* v) { return (std::fabs(v[0]) <= kGuard) & (std::fabs(v[1]) <= kGuard); }
 
-inline i64 to_fixed(double u) {
+// Within the guard box (|u| <= kGuard, so |u * kScale| <= 2^33), without the range test.
+inline i64 to_fixed_in_guard(double u) {
   const double x = u * kScale;
-  if (!(x < 0x1p52 && x > -0x1p52)) return i64(__builtin_llround(x));
   const i64 t = i64(x);            // toward zero
   const double f = x - double(t);  // exact: |x| < 2^52
   return t + (f >= 0.5) - (f <= -0.5);
+}
+inline i64 to_fixed(double u) {
+  // One compare (NaN fails it too), not two branches.
+  if (!(std::fabs(u * kScale) < 0x1p52)) return i64(__builtin_llround(u * kScale));
+  return to_fixed_in_guard(u);
 }
 inline double to_double(i64 u) { return double(u) * kInvScale; }
 

@@ -256,13 +256,14 @@ std::string make_frustum(const BeamBatch& beams, std::int64_t b, const double sc
     const double len = std::sqrt(dot3(m, m));
     if (!(len > 0.0)) return kNotConvex;
     for (int q = 0; q < 3; ++q) m[q] /= len;
-    bool strictly_inside = false;
-    for (int t = 0; t < k; ++t) {
-      if (t == i || t == j) continue;
+    bool strictly_inside = false, reflex = false;
+    for (int t = 0; t < k; ++t) {  // the corners off this side (masked, not skipped: no branch)
+      const bool other = (t != i) & (t != j);
       const double s = dot3(m, rel[t]);
-      if (s < -kConvexTolerance * dist[t]) return kNotConvex;
-      strictly_inside |= s > kConvexTolerance * dist[t];
+      reflex |= other & (s < -kConvexTolerance * dist[t]);
+      strictly_inside |= other & (s > kConvexTolerance * dist[t]);
     }
+    if (reflex) return kNotConvex;
     if (!strictly_inside) return kNotConvex;  // flat as seen from o: the cone has no interior
     std::memcpy(f.n[i], m, sizeof m);
     f.c[i] = -margin;
@@ -422,16 +423,20 @@ bool triangle_test(const double* t, const Frustum& f, std::uint64_t mask) {
   std::uint64_t straddle = 0;
   std::uint64_t m = mask;
   unsigned inside_all = 7;  // bit j: corner j is inside every plane so far
+  bool outside = false;     // wholly outside some plane
+  // Every plane, without an exit on the first that culls: most triangles tested pass
+  // (they lie in a leaf the frustum meets), and the exit was a mispredicted branch.
   while (m) {
     const int i = __builtin_ctzll(m);
     m &= m - 1;
     const double c = f.c[i];
     const unsigned in = unsigned(dot3(f.n[i], poly[0]) >= c) | unsigned(dot3(f.n[i], poly[1]) >= c) << 1 |
                         unsigned(dot3(f.n[i], poly[2]) >= c) << 2;
-    if (in == 0) return false;
-    if (in != 7) straddle |= std::uint64_t(1) << i;
+    outside |= in == 0;
+    straddle |= std::uint64_t(in != 7) << i;
     inside_all &= in;
   }
+  if (outside) return false;
   // A corner inside every plane survives every clip below (each keeps the points with
   // n . p - c >= 0, the same test): the triangle meets the frustum.
   if (inside_all) return true;

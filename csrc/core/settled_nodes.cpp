@@ -312,7 +312,7 @@ bool SettledNodes::covers(const std::vector<SettledNode>& settled, const BeamVie
     return segment_meets_box(node.lo, node.hi, margin, b.p, dir, std::numeric_limits<double>::infinity());
   };
   for (const SettledNode& sn : settled) {
-    if (q.x < sn.x0 || q.x > sn.x1 || q.y < sn.y0 || q.y > sn.y1) continue;
+    if ((q.x < sn.x0) | (q.x > sn.x1) | (q.y < sn.y0) | (q.y > sn.y1)) continue;
     stack.assign(1, sn.node);
     while (!stack.empty()) {
       const SceneBvhNode& node = nodes[std::size_t(stack.back())];

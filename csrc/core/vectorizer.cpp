@@ -250,7 +250,7 @@ double Vectorizer::depth_of(std::int32_t owner, const Point& p) const {
 double Vectorizer::ring_zmax(std::int32_t owner, const Ring& r) const {
   if (owner < 0) return kInf;
   double z = -kInf;
-  for (const Vertex& v : r) z = std::max(z, depth_of(owner, v.p));
+  for (const Vertex& v : r) z = max_of(z, depth_of(owner, v.p));
   return z;
 }
 
