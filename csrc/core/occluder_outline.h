@@ -39,11 +39,12 @@ struct CoverTriangle {
   i64 x0, y0, x1, y1;
   int winding;
   // Closed triangle: a point on its edge counts.
+  // Bitwise operators, not branches: which triangles hold a point is data (the box test's
+  // || was the shadow beams' most mispredicted branch, a million times in a 64^2 render).
   bool covers(const Point& q) const {
-    if (q.x < x0 || q.x > x1 || q.y < y0 || q.y > y1) return false;
-    for (int e = 0; e < 3; ++e)
-      if (winding * orient(c[e], c[(e + 1) % 3], q) < 0) return false;
-    return true;
+    if ((q.x < x0) | (q.x > x1) | (q.y < y0) | (q.y > y1)) return false;
+    return !((winding * orient(c[0], c[1], q) < 0) | (winding * orient(c[1], c[2], q) < 0) |
+             (winding * orient(c[2], c[0], q) < 0));
   }
 };
 

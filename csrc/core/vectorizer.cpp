@@ -1175,17 +1175,15 @@ bool Vectorizer::cut_along(std::int64_t t64, int e) {
     constexpr double kGrazeUnits = 4.0;
     const std::size_t nh = host.ring.size();
     bool apart = false;
+    // Both ends on the outer side (ca, cb <= 0) is within the reach too (reach >= 0, and
+    // as_double keeps signs), so one comparison per edge decides, with no branch on it.
     for (std::size_t i = 0; i < nh && !apart; ++i) {
       const Point& h0 = host.ring[i].p;
       const Point& h1 = host.ring[i + 1 == nh ? 0 : i + 1].p;
       const i128 ca = cross(h0, h1, a), cb = cross(h0, h1, b);
-      if (ca <= 0 && cb <= 0) {
-        apart = true;
-      } else {
-        const double dx = double(h1.x - h0.x), dy = double(h1.y - h0.y);
-        const double reach = kGrazeUnits * std::sqrt(dx * dx + dy * dy);  // hypot's care for overflow is not needed
-        apart = as_double(ca) <= reach && as_double(cb) <= reach;
-      }
+      const double dx = double(h1.x - h0.x), dy = double(h1.y - h0.y);
+      const double reach = kGrazeUnits * std::sqrt(dx * dx + dy * dy);  // hypot's care for overflow is not needed
+      apart = max_of(as_double(ca), as_double(cb)) <= reach;
     }
     if (apart || classify_against(host.ring, a, b, line, w_.s, w_.c) != 0) continue;
     const std::int32_t owner = host.owner;
