@@ -8,6 +8,7 @@ calls, one thread) does not drift: run this once per build on the same inputs an
     python benchmarks/beam_instructions.py --size 64            # collects inputs, counts
     python benchmarks/beam_instructions.py --inputs in64.pt      # reuse saved inputs
     python benchmarks/beam_instructions.py --dragon base         # torchvec.vectorize instead
+    python benchmarks/beam_instructions.py --dragon base --branches   # and mispredicted branches
 
 ``--dragon SIZE`` counts one ``torchvec.vectorize`` call (the op ``tvt::vectorize``) on the
 dragon in one beam, as ``bench_vectorize`` builds it (SIZE: base, sub1, sub2, simpN);
@@ -83,6 +84,8 @@ def main(argv=None) -> None:
     p.add_argument("--save", type=Path, default=None, help="keep the collected inputs here")
     p.add_argument("--top", type=int, default=15, help="functions listed (inclusive instructions)")
     p.add_argument("--dragon", default=None, help="count torchvec.vectorize on the dragon of this bench_vectorize size")
+    p.add_argument("--branches", action="store_true",
+                   help="also count mispredicted branches (callgrind's branch model; about 1.5x slower)")
     p.add_argument("--run-pass", type=Path, default=None, help=argparse.SUPPRESS)  # the children under valgrind
     p.add_argument("--run-dragon", default=None, help=argparse.SUPPRESS)
     args = p.parse_args(argv)
@@ -110,7 +113,7 @@ def main(argv=None) -> None:
         out = Path(tmp) / "callgrind.out"
         env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONPATH=os.pathsep.join([str(ROOT), str(HERE)]))
         cmd = [valgrind, "--tool=callgrind", f"--callgrind-out-file={out}", f"--toggle-collect={toggle}",
-               sys.executable, str(Path(__file__).resolve()), *child]
+               *(["--branch-sim=yes"] if args.branches else []), sys.executable, str(Path(__file__).resolve()), *child]
         done = subprocess.run(cmd, env=env, capture_output=True, text=True)
         if done.returncode != 0:
             sys.exit(done.stderr[-2000:])
@@ -118,6 +121,11 @@ def main(argv=None) -> None:
         print(done.stdout.strip())
         what = "the vectorize op" if args.dragon is not None else "the beam pass"
         print(f"instructions in {what}:", refs[-1].split("refs:")[-1].strip() if refs else "?")
+        if args.branches:
+            # A simple model (no global history): real predictors miss fewer, but the
+            # branches on geometry it misses are the ones they miss too.
+            missed = [line for line in done.stderr.splitlines() if "Mispredicts:" in line]
+            print(f"mispredicted branches in {what}:", missed[-1].split("Mispredicts:")[-1].strip() if missed else "?")
         annotate = shutil.which("callgrind_annotate")
         if annotate and args.top > 0:
             table = subprocess.run([annotate, "--inclusive=yes", str(out)], capture_output=True, text=True).stdout
