@@ -99,7 +99,7 @@ std::int32_t EdgeLines::classify(std::int32_t line) {
   const double* q = v + 3 * ((e + 1) % 3);
   std::int32_t& canon = canon_[std::size_t(line)];
   if (within_guard(p) && within_guard(q)) {
-    const Point a{to_fixed(p[0]), to_fixed(p[1])}, b{to_fixed(q[0]), to_fixed(q[1])};
+    const Point a = rounded_corner(p), b = rounded_corner(q);
     const std::vector<Point>& window = *window_;
     const int k = int(window.size());
     auto strictly_inside = [&](const Point& u) {

@@ -60,6 +60,9 @@ inline i64 to_fixed(double u) {
 }
 inline double to_double(i64 u) { return double(u) * kInvScale; }
 
+// The fixed-point point of a corner (v[0], v[1]) that within_guard(v) has admitted.
+inline Point rounded_corner(const double* v) { return Point{to_fixed_in_guard(v[0]), to_fixed_in_guard(v[1])}; }
+
 // Twice the signed area of triangle (a, b, c); exact.
 inline i128 cross(const Point& a, const Point& b, const Point& c) {
   return i128(b.x - a.x) * i128(c.y - a.y) - i128(b.y - a.y) * i128(c.x - a.x);

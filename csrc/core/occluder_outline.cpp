@@ -9,7 +9,7 @@ namespace tv {
 int fixed_winding(const double* xyz, Point* corners) {
   // One test of the three corners, not an exit per corner (data: mispredicted).
   if (!(within_guard(xyz) & within_guard(xyz + 3) & within_guard(xyz + 6))) return 0;
-  for (int j = 0; j < 3; ++j) corners[j] = Point{to_fixed_in_guard(xyz[3 * j]), to_fixed_in_guard(xyz[3 * j + 1])};
+  for (int j = 0; j < 3; ++j) corners[j] = rounded_corner(xyz + 3 * j);
   return orient(corners[0], corners[1], corners[2]);
 }
 

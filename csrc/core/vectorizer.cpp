@@ -209,7 +209,7 @@ std::int32_t Vectorizer::snap(std::int32_t prov, Point& p) {
   if (prov < 3 * n_) {
     const double* v = corner_of(prov / 3, prov % 3);
     if (!within_guard(v)) return prov;
-    corner = Point{to_fixed(v[0]), to_fixed(v[1])};
+    corner = rounded_corner(v);
   } else if (prov < 3 * n_ + k_) {
     corner = window_[prov - 3 * n_];
   } else {
@@ -283,8 +283,7 @@ bool Vectorizer::fixed_point_polygon(std::int64_t t, Ring& out) {
   for (int k = 0; k < 3; ++k) inside_guard &= within_guard(v + 3 * k);
   if (inside_guard) {
     for (int k = 0; k < 3; ++k) {
-      out.push_back(Vertex{Point{to_fixed(v[3 * k]), to_fixed(v[3 * k + 1])}, std::int32_t(3 * t + k),
-                           std::int32_t(3 * t + k)});
+      out.push_back(Vertex{rounded_corner(v + 3 * k), std::int32_t(3 * t + k), std::int32_t(3 * t + k)});
     }
   } else {
     std::vector<DVert> poly, next;
@@ -421,7 +420,7 @@ bool Vectorizer::ideal_sides(const Ring& r, const Point& a, const Point& b, std:
   // Past the guard box the lines are not through the rounded corners (see edge_cuts).
   if (!within_guard(c0) || !within_guard(c1)) return false;
   // A shared corner M (below) is a corner of the cut's edge, so these are its only places.
-  const Point m0{to_fixed(c0[0]), to_fixed(c0[1])}, m1{to_fixed(c1[0]), to_fixed(c1[1])};
+  const Point m0 = rounded_corner(c0), m1 = rounded_corner(c1);
   // Distances to the cut, in fixed-point units (cross products over |b - a|): a line whose
   // corners lie within kCollinearUnits of the cut is the cut's line up to rounding; an end
   // is moved onto the cut only within kMoveUnits (two lines that agree at their corners to
@@ -462,7 +461,7 @@ bool Vectorizer::ideal_sides(const Ring& r, const Point& a, const Point& b, std:
     if (!within_guard(h0) || !within_guard(h1)) continue;
     // Both corners of the edge's line within rounding of the cut: one line (a row of a
     // grid), which no crossing of the two can rebuild. Its ends count as on the cut.
-    const Point q0{to_fixed(h0[0]), to_fixed(h0[1])}, q1{to_fixed(h1[0]), to_fixed(h1[1])};
+    const Point q0 = rounded_corner(h0), q1 = rounded_corner(h1);
     if (near_cut(q0, kCollinearUnits) && near_cut(q1, kCollinearUnits) && vertex_near_cut(i, kMoveUnits) &&
         vertex_near_cut(j, kMoveUnits)) {
       s[i] = s[j] = 0;
@@ -474,7 +473,7 @@ bool Vectorizer::ideal_sides(const Ring& r, const Point& a, const Point& b, std:
     if (k < 0) continue;
     const double* m = corner_of(th, k);
     const double* far = k == eh ? h1 : h0;
-    const Point pm{to_fixed(m[0]), to_fixed(m[1])}, pf{to_fixed(far[0]), to_fixed(far[1])};
+    const Point pm = rounded_corner(m), pf = rounded_corner(far);  // corners of the edge h0 -> h1
     const int side_far = orient(a, b, pf);
     for (const std::size_t v : {i, j}) {
       const i128 t = i128(r[v].p.x - pm.x) * (pf.x - pm.x) + i128(r[v].p.y - pm.y) * (pf.y - pm.y);
@@ -959,7 +958,7 @@ void Vectorizer::edge_cuts(std::int32_t t, const Ring& tri) {
     const double* p = v + 3 * e;
     const double* q = v + 3 * ((e + 1) % 3);
     if (!within_guard(p) || !within_guard(q)) continue;
-    Point pa{to_fixed(p[0]), to_fixed(p[1])}, pb{to_fixed(q[0]), to_fixed(q[1])};
+    Point pa = rounded_corner(p), pb = rounded_corner(q);
     if (i128(pb.x - pa.x) * (rb.x - ra.x) + i128(pb.y - pa.y) * (rb.y - ra.y) < 0) std::swap(pa, pb);
     w_.cut_a[j] = pa;
     w_.cut_b[j] = pb;
@@ -1149,7 +1148,7 @@ bool Vectorizer::cut_along(std::int64_t t64, int e) {
   const double* q = v + 3 * ((e + 1) % 3);
   if (!within_guard(p) || !within_guard(q)) return false;
   if (empty()) return true;
-  const Point a{to_fixed(p[0]), to_fixed(p[1])}, b{to_fixed(q[0]), to_fixed(q[1])};
+  const Point a = rounded_corner(p), b = rounded_corner(q);
   if (a == b) return true;
   const std::int32_t line = std::int32_t(3 * t64 + e);
   std::vector<std::int32_t>& leaves = w_.leaves;
